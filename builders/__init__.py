@@ -1,0 +1,1 @@
+"""Builders: one module per source dataset (see docs/builders.md)."""

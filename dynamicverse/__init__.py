@@ -1,0 +1,36 @@
+"""dynamicverse: physically-aware 4D data from monocular video.
+
+``import dynamicverse`` is cheap: torch, pyarrow, OpenCV and webdataset load only
+when one of the names below is first used.
+
+Main entry points:
+    - :func:`write_dataset`, :class:`ShardWriter`: scenes to WebDataset shards plus a Parquet catalog.
+    - :func:`open_dataset`: a handle on a written dataset (local path or http(s) URL).
+    - :mod:`dynamicverse.loaders`: PyTorch datasets over those shards.
+    - :mod:`dynamicverse.synthetic`: procedural 4D scenes with full ground truth.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "ShardWriter": "dynamicverse.io.writer",
+    "write_dataset": "dynamicverse.io.writer",
+    "open_dataset": "dynamicverse.io.reader",
+    "Dataset": "dynamicverse.io.reader",
+}
+
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dynamicverse' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

@@ -1,0 +1,4 @@
+from dynamicverse.cli import main
+import sys
+
+sys.exit(main())

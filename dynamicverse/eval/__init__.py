@@ -1,0 +1,1 @@
+"""Evaluation: depth, pose and intrinsics metrics with the paper's protocols."""

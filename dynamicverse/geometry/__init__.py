@@ -1,0 +1,14 @@
+"""Geometry core: cameras, rigid transforms, Lie groups and alignment (OpenCV convention, metres)."""
+
+from dynamicverse.geometry.camera import depth_to_pointmap, pixel_grid, pointmap_to_depth, project, unproject
+from dynamicverse.geometry.transforms import invert_rigid, transform_points
+
+__all__ = [
+    "depth_to_pointmap",
+    "invert_rigid",
+    "pixel_grid",
+    "pointmap_to_depth",
+    "project",
+    "transform_points",
+    "unproject",
+]
