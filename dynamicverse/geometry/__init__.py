@@ -2,6 +2,13 @@
 
 from dynamicverse.geometry.camera import depth_to_pointmap, pixel_grid, pointmap_to_depth, project, unproject
 from dynamicverse.geometry.transforms import invert_rigid, transform_points
+from dynamicverse.geometry.alignment import (
+    Alignment,
+    DegenerateAlignmentWarning,
+    DepthAlignment,
+    align_depth,
+    umeyama_alignment,
+)
 
 __all__ = [
     "depth_to_pointmap",
@@ -11,4 +18,10 @@ __all__ = [
     "project",
     "transform_points",
     "unproject",
+    # alignment
+    "Alignment",
+    "DegenerateAlignmentWarning",
+    "DepthAlignment",
+    "align_depth",
+    "umeyama_alignment",
 ]
