@@ -1,0 +1,213 @@
+"""Encoders and decoders of the members of a frame sample, keyed by field name.
+
+Member names and encodings (all lossless except ``rgb.jpg``):
+
+========================  =================  ==============================================
+field                     member             encoding
+========================  =================  ==============================================
+``rgb``                   ``rgb.jpg``/.png   JPEG (quality 95 by default) or PNG, RGB
+``depth``                 ``depth.png``      16-bit PNG of log-depth (see below)
+``depth_confidence``      ``conf.png``       16-bit PNG, value / 65535
+``instance_mask``         ``mask.png``       16-bit PNG of object ids
+``dynamic_mask``          ``dynamic.png``    8-bit PNG, 0 / 1
+``camera``                ``camera.json``    ``K``, ``cam2world``, ``timestamp`` as JSON
+========================  =================  ==============================================
+
+Depth is stored as ``v = 1 + round((ln d - ln d_min) / (ln d_max - ln d_min) * 65534)``
+with ``v = 0`` for invalid pixels. With ``d_min = 0.05`` m and ``d_max = 1000`` m the
+quantisation step is a factor ``exp(ln(20000) / 65534)``, so the relative error of every
+valid depth in that range is at most ``exp(ln(20000) / 131068) - 1 < 7.6e-5`` (tested).
+Depths outside ``[d_min, d_max]`` are stored as invalid (0) and counted by the writer.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import cv2
+import numpy as np
+
+from dynamicverse.errors import ShardError
+
+DEPTH_MIN_M = 0.05
+DEPTH_MAX_M = 1000.0
+_LOG_MIN = math.log(DEPTH_MIN_M)
+_LOG_SPAN = math.log(DEPTH_MAX_M) - _LOG_MIN
+_LEVELS = 65534
+
+#: Bound on ``|decoded - d| / d`` for valid depths in ``[DEPTH_MIN_M, DEPTH_MAX_M]``.
+DEPTH_RELATIVE_ERROR_BOUND = math.exp(_LOG_SPAN / (2 * _LEVELS)) - 1
+
+#: Member extensions that would be unpickled by generic tar loaders; readers refuse them.
+PICKLE_EXTENSIONS = frozenset({"pyd", "pickle", "pkl", "pth", "pt"})
+
+_PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+
+
+def depth_encoding() -> dict:
+    """Description of the depth encoding, recorded in ``manifest.json``."""
+    return {"kind": "log-uint16-png", "min_m": DEPTH_MIN_M, "max_m": DEPTH_MAX_M, "invalid": 0}
+
+
+def encode_depth_levels(depth: np.ndarray) -> tuple[np.ndarray, int]:
+    """(H, W) float32 metres -> ((H, W) uint16 levels, number of valid depths out of range)."""
+    valid = depth > 0
+    in_range = valid & (depth >= DEPTH_MIN_M) & (depth <= DEPTH_MAX_M)
+    levels = np.zeros(depth.shape, dtype=np.uint16)
+    logd = np.log(depth[in_range].astype(np.float64))
+    levels[in_range] = (1 + np.rint((logd - _LOG_MIN) / _LOG_SPAN * _LEVELS)).astype(np.uint16)
+    return levels, int(valid.sum() - in_range.sum())
+
+
+def decode_depth_levels(levels: np.ndarray) -> np.ndarray:
+    """(H, W) uint16 levels -> (H, W) float32 metres, 0 where invalid."""
+    return _depth_lut()[levels]
+
+
+_DEPTH_LUT: np.ndarray | None = None
+
+
+def _depth_lut() -> np.ndarray:
+    """Metres for each of the 65536 levels (level 0 = invalid = 0 m)."""
+    global _DEPTH_LUT
+    if _DEPTH_LUT is None:
+        lut = np.zeros(65536, dtype=np.float32)
+        lut[1:] = np.exp(_LOG_MIN + np.arange(65535, dtype=np.float64) / _LEVELS * _LOG_SPAN)
+        _DEPTH_LUT = lut
+    return _DEPTH_LUT
+
+
+def _png(array: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", array, _PNG_FAST)
+    if not ok:  # pragma: no cover - OpenCV only fails on unsupported dtypes
+        raise ShardError(f"PNG encoding failed for dtype {array.dtype}")
+    return buf.tobytes()
+
+
+def _decode_image(data: bytes, flags: int, field: str) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags) if data else None
+    if image is None:
+        raise ShardError(f"member does not decode as an image ({len(data)} bytes)", field=field)
+    return image
+
+
+def _expect(image: np.ndarray, dtype, ndim: int, field: str) -> np.ndarray:
+    if image.dtype != dtype or image.ndim != ndim:
+        raise ShardError(f"expected a {ndim}-D {np.dtype(dtype)} image, got {image.ndim}-D {image.dtype}", field=field)
+    return image
+
+
+def encode_rgb_jpg(rgb: np.ndarray, quality: int = 95) -> bytes:
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:  # pragma: no cover
+        raise ShardError("JPEG encoding failed", field="rgb")
+    return buf.tobytes()
+
+
+def encode_rgb_png(rgb: np.ndarray) -> bytes:
+    return _png(np.ascontiguousarray(rgb[..., ::-1]))
+
+
+def decode_rgb(data: bytes) -> np.ndarray:
+    """JPEG or PNG bytes -> (H, W, 3) uint8 RGB."""
+    bgr = _expect(_decode_image(data, cv2.IMREAD_COLOR, "rgb"), np.uint8, 3, "rgb")
+    return bgr[..., ::-1]
+
+
+def encode_depth(depth: np.ndarray) -> tuple[bytes, int]:
+    """(H, W) float32 metres -> (``depth.png`` bytes, number of valid depths out of range)."""
+    levels, out_of_range = encode_depth_levels(depth)
+    return _png(levels), out_of_range
+
+
+def decode_depth(data: bytes) -> np.ndarray:
+    """``depth.png`` bytes -> (H, W) float32 metres, 0 = invalid."""
+    levels = _expect(_decode_image(data, cv2.IMREAD_UNCHANGED, "depth"), np.uint16, 2, "depth")
+    return decode_depth_levels(levels)
+
+
+def encode_confidence(conf: np.ndarray) -> bytes:
+    return _png(np.rint(conf * 65535.0).astype(np.uint16))
+
+
+def decode_confidence(data: bytes) -> np.ndarray:
+    levels = _expect(_decode_image(data, cv2.IMREAD_UNCHANGED, "depth_confidence"), np.uint16, 2, "depth_confidence")
+    return levels.astype(np.float32) / 65535.0
+
+
+def encode_instance_mask(mask: np.ndarray) -> bytes:
+    return _png(mask.astype(np.uint16, copy=False))
+
+
+def decode_instance_mask(data: bytes) -> np.ndarray:
+    return _expect(_decode_image(data, cv2.IMREAD_UNCHANGED, "instance_mask"), np.uint16, 2, "instance_mask")
+
+
+def encode_dynamic_mask(mask: np.ndarray) -> bytes:
+    return _png(mask.astype(np.uint8))
+
+
+def decode_dynamic_mask(data: bytes) -> np.ndarray:
+    return _expect(_decode_image(data, cv2.IMREAD_UNCHANGED, "dynamic_mask"), np.uint8, 2, "dynamic_mask") > 0
+
+
+def encode_camera(K: np.ndarray, cam2world: np.ndarray, timestamp: float, frame_index: int) -> bytes:
+    doc = {"K": K.tolist(), "cam2world": cam2world.tolist(), "timestamp": timestamp, "frame_index": frame_index}
+    return json.dumps(doc, sort_keys=True).encode()
+
+
+def decode_camera(data: bytes) -> dict:
+    """``camera.json`` -> dict with ``K`` (3,3), ``cam2world`` (4,4) float64, ``timestamp``, ``frame_index``."""
+    try:
+        doc = json.loads(data)
+        out = {
+            "K": np.asarray(doc["K"], dtype=np.float64).reshape(3, 3),
+            "cam2world": np.asarray(doc["cam2world"], dtype=np.float64).reshape(4, 4),
+            "timestamp": float(doc["timestamp"]),
+            "frame_index": int(doc["frame_index"]),
+        }
+    except (ValueError, KeyError, TypeError) as err:
+        raise ShardError(f"expected JSON with K (3x3), cam2world (4x4), timestamp, frame_index: {err}", field="camera") from None
+    return out
+
+
+#: Decoders of the optional frame fields, keyed by field name.
+DECODERS = {
+    "rgb": decode_rgb,
+    "depth": decode_depth,
+    "depth_confidence": decode_confidence,
+    "instance_mask": decode_instance_mask,
+    "dynamic_mask": decode_dynamic_mask,
+    "camera": decode_camera,
+}
+
+#: Encoders of the optional frame fields besides ``depth`` (``rgb``, ``depth`` and ``camera`` take extra arguments).
+ENCODERS = {
+    "depth_confidence": encode_confidence,
+    "instance_mask": encode_instance_mask,
+    "dynamic_mask": encode_dynamic_mask,
+}
+
+#: Member file name (after the sample key) of each field; ``rgb`` adds the dataset's ``rgb_format``.
+MEMBER_NAMES = {
+    "depth": "depth.png",
+    "depth_confidence": "conf.png",
+    "instance_mask": "mask.png",
+    "dynamic_mask": "dynamic.png",
+    "camera": "camera.json",
+}
+
+
+def member_name(field: str, rgb_format: str) -> str:
+    """Member suffix of ``field``, e.g. ``"rgb.jpg"`` or ``"depth.png"``."""
+    return f"rgb.{rgb_format}" if field == "rgb" else MEMBER_NAMES[field]
+
+
+def field_of_member(suffix: str, rgb_format: str) -> str | None:
+    """Inverse of :func:`member_name`; ``None`` for an unknown member."""
+    if suffix == f"rgb.{rgb_format}":
+        return "rgb"
+    for field, name in MEMBER_NAMES.items():
+        if name == suffix:
+            return field
+    return None

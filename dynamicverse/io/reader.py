@@ -1,0 +1,298 @@
+"""Open a written dataset: the catalog tables, filtering, and lazy access to frames.
+
+>>> ds = open_dataset("out/")                       # doctest: +SKIP
+>>> ds.filter(source="davis", min_frames=30)          # doctest: +SKIP
+>>> frame = ds.scene("davis-blackswan")[0]            # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+from dynamicverse.errors import CatalogError, DynamicVerseError, SchemaError, ShardError
+from dynamicverse.io import codecs, fs, layout
+from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, Frame, SceneInfo, check_readable
+
+#: Everything a frame can hold, in the order loaders list them.
+FRAME_FIELDS = ("rgb", *OPTIONAL_FRAME_FIELDS)
+
+
+def open_dataset(path_or_url: str | os.PathLike) -> "Dataset":
+    """Open the dataset at a directory or http(s) URL.
+
+    Reads ``manifest.json`` (refusing a newer schema major version), then both catalog
+    tables, checking their sha256 against the manifest.
+
+    Raises:
+        CatalogError: the manifest or a catalog table is missing, unreadable or does not match.
+        SchemaVersionError: the dataset was written with a newer schema major version.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = os.fspath(path_or_url)
+    manifest_path = fs.join(root, layout.MANIFEST)
+    try:
+        manifest = json.loads(fs.read_bytes(manifest_path))
+    except FileNotFoundError:
+        raise CatalogError("no manifest.json: not a dynamicverse dataset, or its writing did not finish", file=manifest_path) from None
+    except json.JSONDecodeError as err:
+        raise CatalogError(f"manifest is not valid JSON: {err}", file=manifest_path) from None
+    if not isinstance(manifest, dict) or manifest.get("format") != layout.FORMAT_NAME:
+        raise CatalogError(f"expected format {layout.FORMAT_NAME!r} in the manifest", file=manifest_path, field="format")
+    check_readable(manifest.get("schema_version", "?"), file=manifest_path)
+    tables = {}
+    for name in (layout.SCENES, layout.FRAMES):
+        path = fs.join(root, name)
+        try:
+            data = fs.read_bytes(path)
+        except FileNotFoundError:
+            raise CatalogError("catalog table is missing", file=path) from None
+        expected = manifest.get("catalog", {}).get(name)
+        if expected != hashlib.sha256(data).hexdigest():
+            raise CatalogError(f"sha256 does not match the manifest (expected {expected})", file=path)
+        try:
+            tables[name] = pq.read_table(pa.BufferReader(data))
+        except pa.ArrowException as err:
+            raise CatalogError(f"not a readable Parquet file: {err}", file=path) from None
+    return Dataset(root, manifest, tables[layout.SCENES], tables[layout.FRAMES])
+
+
+class Dataset:
+    """A dataset's catalog with lazy access to its frames.
+
+    Attributes:
+        root: the directory or URL.
+        manifest: the parsed ``manifest.json``.
+        scenes: ``scenes.parquet`` as a pyarrow Table (one row per scene).
+        frames: ``frames.parquet`` as a pyarrow Table (one row per frame of those scenes).
+    """
+
+    def __init__(self, root: str, manifest: dict, scenes, frames) -> None:
+        self.root = root
+        self.manifest = manifest
+        self.scenes = scenes
+        self.frames = frames
+        self._reader = fs.RangeReader()
+        self._index = _FrameIndex(frames)
+
+    def __repr__(self) -> str:
+        return f"Dataset({self.root!r}, scenes={len(self)}, frames={self.frames.num_rows})"
+
+    def __len__(self) -> int:
+        return self.scenes.num_rows
+
+    @property
+    def scene_ids(self) -> list[str]:
+        """Scene ids in catalog order."""
+        return self.scenes.column("scene_id").to_pylist()
+
+    @functools.cached_property
+    def _row_of_scene(self) -> dict[str, int]:
+        return {sid: i for i, sid in enumerate(self.scene_ids)}
+
+    # -- selection ----------------------------------------------------------------------
+
+    def filter(
+        self,
+        expression=None,
+        *,
+        source: str | None = None,
+        split: str | None = None,
+        category: str | None = None,
+        min_frames: int | None = None,
+        min_quality: float | None = None,
+        text: str | None = None,
+    ) -> "Dataset":
+        """The scenes matching all given conditions, as a new :class:`Dataset` view.
+
+        Args:
+            expression: a ``pyarrow.compute.Expression`` over ``scenes.parquet`` columns,
+                e.g. ``pc.field("fps") >= 24``.
+            source, split: exact match of the column.
+            category: scenes with at least one object of this category.
+            min_frames: scenes with at least this many frames.
+            min_quality: scenes with a quality score >= this (unscored scenes are excluded).
+            text: case-insensitive substring of any caption (scene, camera, summary, object).
+        """
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        table = self.scenes
+        mask = pa.array(np.ones(table.num_rows, dtype=bool))
+        if expression is not None:
+            mask = pc.and_(mask, _evaluate(table, expression))
+        if source is not None:
+            mask = pc.and_(mask, pc.equal(table["source"], source))
+        if split is not None:
+            mask = pc.and_(mask, pc.equal(table["split"], split))
+        if min_frames is not None:
+            mask = pc.and_(mask, pc.greater_equal(table["num_frames"], min_frames))
+        if min_quality is not None:
+            score = pc.struct_field(table["quality"], "score")
+            mask = pc.and_(mask, pc.fill_null(pc.greater_equal(score, min_quality), False))
+        if category is not None:
+            mask = pc.and_(mask, _any_in_list(table["categories"], lambda flat: pc.equal(flat, category)))
+        if text is not None:
+            mask = pc.and_(mask, _caption_match(table, text))
+        scenes = table.filter(mask)
+        keep = pc.is_in(self.frames["scene_id"], value_set=scenes["scene_id"])
+        return Dataset(self.root, self.manifest, scenes, self.frames.filter(keep))
+
+    # -- scenes and frames --------------------------------------------------------------
+
+    def scene_info(self, scene_id: str) -> SceneInfo:
+        """The :class:`SceneInfo` of one scene (objects, captions, provenance, ...)."""
+        from dynamicverse.schemas.arrow import scene_info_from_row
+
+        row = self._row_of_scene.get(scene_id)
+        if row is None:
+            raise KeyError(f"no scene {scene_id!r} in {self.root}")
+        try:
+            return scene_info_from_row(self.scenes.slice(row, 1).to_pylist()[0])
+        except SchemaError as err:
+            raise err.with_context(file=fs.join(self.root, layout.SCENES), scene=scene_id)
+
+    def scene(self, scene_id: str) -> "SceneHandle":
+        """Lazy, random access to one scene's frames."""
+        return SceneHandle(self, self.scene_info(scene_id))
+
+    def frame_rows(self, scene_id: str) -> range:
+        """Row numbers of ``frames`` holding the scene's frames, in frame order."""
+        return self._index.rows(scene_id)
+
+    def read_field(self, row: int, field: str, size_hw: tuple[int, int] | None = None):
+        """Read and decode one member of the frame at ``frames`` row ``row``.
+
+        Returns the decoded array (``camera`` gives a dict). Errors name shard, scene, frame and field.
+        """
+        idx = self._index
+        offset, size = idx.offsets[field][row], idx.sizes[field][row]
+        scene_id, frame = idx.scene_ids[row], int(idx.frame_index[row])
+        if offset < 0:
+            raise ShardError(f"this frame has no {field!r} member", scene=scene_id, frame=frame, field=field)
+        path = fs.join(self.root, idx.shard_names[idx.shard_codes[row]])
+        try:
+            value = codecs.DECODERS[field](self._reader.read(path, int(offset), int(size)))
+            if size_hw is not None and field != "camera" and value.shape[:2] != size_hw:
+                raise ShardError(f"expected an image of size (H, W) = {size_hw}, got {value.shape[:2]}", field=field)
+        except DynamicVerseError as err:
+            raise err.with_context(file=path, scene=scene_id, frame=frame, field=field)
+        return value
+
+    def camera(self, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(K (N,3,3), cam2world (N,4,4), timestamp (N,))`` float64 of ``frames`` rows, from the catalog."""
+        idx = self._index
+        return idx.K[rows], idx.cam2world[rows], idx.timestamp[rows]
+
+
+class SceneHandle(Sequence):
+    """The frames of one scene, decoded on access (``handle[i]`` is a :class:`Frame`)."""
+
+    def __init__(self, dataset: Dataset, info: SceneInfo) -> None:
+        self.dataset = dataset
+        self.info = info
+        self._rows = dataset.frame_rows(info.id)
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __getitem__(self, index: int) -> Frame:  # type: ignore[override]
+        return self.frame(index)
+
+    def frame(self, index: int, modalities: Sequence[str] | None = None) -> Frame:
+        """Frame ``index`` with the requested optional fields (default: all the scene has)."""
+        if not 0 <= index < len(self._rows):
+            raise IndexError(f"scene {self.info.id} has {len(self._rows)} frames, asked for {index}")
+        row = self._rows[index]
+        wanted = self.info.modalities if modalities is None else tuple(m for m in modalities if m in self.info.modalities)
+        size = (self.info.height, self.info.width)
+        K, cam2world, timestamp = self.dataset.camera(row)
+        fields = {name: self.dataset.read_field(row, name, size) for name in wanted}
+        rgb = self.dataset.read_field(row, "rgb", size)
+        try:
+            return Frame(index=index, timestamp=timestamp, rgb=rgb, K=K, cam2world=cam2world, **fields)
+        except SchemaError as err:
+            raise err.with_context(file=fs.join(self.dataset.root, layout.FRAMES), scene=self.info.id)
+
+
+class _FrameIndex:
+    """The ``frames`` table as numpy columns, for fast row lookups."""
+
+    def __init__(self, frames) -> None:
+        import pyarrow.compute as pc
+
+        from dynamicverse.schemas.arrow import MEMBER_FIELDS
+
+        n = frames.num_rows
+        self.scene_ids = np.asarray(frames["scene_id"].to_pylist(), dtype=object)
+        self.frame_index = frames["frame_index"].to_numpy()
+        self.timestamp = frames["timestamp"].to_numpy()
+        shards = pc.dictionary_encode(frames["shard"]).combine_chunks()
+        self.shard_names = shards.dictionary.to_pylist()
+        self.shard_codes = shards.indices.to_numpy(zero_copy_only=False)
+        self.K = _fixed_list(frames["K"], n, (3, 3))
+        self.cam2world = _fixed_list(frames["cam2world"], n, (4, 4))
+        self.offsets = {f: pc.fill_null(frames[f"{f}_offset"], -1).to_numpy() for f in MEMBER_FIELDS}
+        self.sizes = {f: pc.fill_null(frames[f"{f}_size"], 0).to_numpy() for f in MEMBER_FIELDS}
+        self._ranges: dict[str, range] = {}
+        if n:
+            starts = np.flatnonzero(np.r_[True, self.scene_ids[1:] != self.scene_ids[:-1]])
+            ends = np.r_[starts[1:], n]
+            self._ranges = {self.scene_ids[s]: range(int(s), int(e)) for s, e in zip(starts, ends)}
+
+    def rows(self, scene_id: str) -> range:
+        try:
+            return self._ranges[scene_id]
+        except KeyError:
+            raise KeyError(f"no frames of scene {scene_id!r} in the catalog") from None
+
+
+def _fixed_list(column, n: int, shape: tuple[int, int]) -> np.ndarray:
+    import pyarrow.compute as pc
+
+    flat = pc.list_flatten(column.combine_chunks()) if n else column
+    return np.asarray(flat, dtype=np.float64).reshape(n, *shape)
+
+
+def _evaluate(table, expression):
+    """Evaluate a pyarrow compute Expression to a boolean mask over ``table``'s rows."""
+    import pyarrow as pa
+
+    marked = table.append_column("__row", pa.array(np.arange(table.num_rows)))
+    hits = marked.filter(expression)["__row"].to_numpy()
+    mask = np.zeros(table.num_rows, dtype=bool)
+    mask[hits] = True
+    return mask
+
+
+def _any_in_list(list_column, predicate):
+    """Boolean mask: rows whose list holds an element for which ``predicate`` is true."""
+    import pyarrow.compute as pc
+
+    column = list_column.combine_chunks()
+    flat = pc.list_flatten(column)
+    parents = pc.list_parent_indices(column).to_numpy()
+    hits = pc.fill_null(predicate(flat), False).to_numpy(zero_copy_only=False)
+    mask = np.zeros(len(column), dtype=bool)
+    mask[parents[hits]] = True
+    return mask
+
+
+def _caption_match(table, text: str):
+    import pyarrow.compute as pc
+
+    def match(values):
+        return pc.match_substring(values, text, ignore_case=True)
+
+    captions = table["captions"].combine_chunks()
+    mask = np.zeros(table.num_rows, dtype=bool)
+    for name in ("scene", "camera", "summary"):
+        mask |= pc.fill_null(match(pc.struct_field(captions, name)), False).to_numpy(zero_copy_only=False)
+    return mask | _any_in_list(table["objects"], lambda objects: match(pc.struct_field(objects, "caption")))

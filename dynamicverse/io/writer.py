@@ -1,0 +1,346 @@
+"""Write scenes as size-bounded WebDataset shards plus a Parquet catalog and a manifest.
+
+Layout of a dataset directory (docs/format.md)::
+
+    shard-000000.tar ...   one sample per frame, key "<scene>/<frame:06d>"
+    scenes.parquet         one row per scene (schemas.arrow.SCENES_SCHEMA)
+    frames.parquet         one row per frame: camera, shard, offset and size of each member
+    manifest.json          written last: versions, shard list with counts, bytes, sha256
+
+Guarantees: the same scenes give the same bytes; every file appears under its final name
+only when complete (temporary names, then rename); a scene that fails half-way is cut out
+of the shard it was being written to; frames are streamed, so a scene's frames never sit
+in memory together.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import traceback
+import warnings
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from dynamicverse.errors import DatasetExistsError, DynamicVerseError, SchemaError
+from dynamicverse.io import codecs, layout
+from dynamicverse.io.atomic import TMP_SUFFIX, publish, tmp_name, write_bytes_atomic, write_parquet_atomic
+from dynamicverse.io.tarshard import TarShard, sha256_of
+from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, SCHEMA_VERSION, Frame, Scene
+
+#: Default bound on a shard's size in bytes (a shard closes before it would exceed it).
+DEFAULT_MAX_SHARD_BYTES = 256 * 1024 * 1024
+_MODES = ("create", "overwrite", "append")
+
+
+@dataclass
+class WriteReport:
+    """What a write produced."""
+
+    out_dir: str
+    """The dataset directory."""
+    scenes: int = 0
+    """Scenes written by this writer."""
+    frames: int = 0
+    """Frames written by this writer."""
+    bytes: int = 0
+    """Bytes of the shards written by this writer."""
+    shards: list[str] = field(default_factory=list)
+    """Names of the shards written by this writer."""
+    failures: list[dict] = field(default_factory=list)
+    """Scenes that failed (``on_error="skip"``): scene id, error type, message, traceback."""
+
+
+class ShardWriter:
+    """Streams scenes into shards; :meth:`close` writes the catalog and then the manifest.
+
+    Args:
+        out_dir: dataset directory, created if missing.
+        mode: ``"create"`` refuses a non-empty directory; ``"overwrite"`` removes an existing
+            dataset's files first; ``"append"`` adds scenes to an existing dataset.
+        max_shard_bytes: a shard is closed before adding a frame would make it larger
+            (a single frame larger than the bound gets a shard of its own).
+        rgb_format: ``"jpg"`` (lossy, compact) or ``"png"`` (lossless).
+        jpeg_quality: JPEG quality for ``rgb_format="jpg"``.
+        progress: show a progress bar per scene.
+
+    Use as a context manager, or call :meth:`close` yourself; nothing is published to
+    readers until the manifest is written.
+    """
+
+    def __init__(
+        self,
+        out_dir: str | os.PathLike,
+        *,
+        mode: str = "create",
+        max_shard_bytes: int = DEFAULT_MAX_SHARD_BYTES,
+        rgb_format: str = "jpg",
+        jpeg_quality: int = 95,
+        progress: bool = False,
+    ) -> None:
+        if mode not in _MODES:
+            raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+        if rgb_format not in ("jpg", "png"):
+            raise ValueError(f"rgb_format must be 'jpg' or 'png', got {rgb_format!r}")
+        self.out_dir = os.fspath(out_dir)
+        self.max_shard_bytes = int(max_shard_bytes)
+        self.rgb_format = rgb_format
+        self.jpeg_quality = jpeg_quality
+        self.progress = progress
+        self.report = WriteReport(out_dir=self.out_dir)
+        self._scene_rows: list[dict] = []
+        self._frame_rows: list[dict] = []
+        self._shards: list[dict] = []
+        self._scene_ids: set[str] = set()
+        self._shard: TarShard | None = None
+        self._shard_index = 0
+        self._pending: list[TarShard] = []
+        self._closed = False
+        self._prepare(mode)
+
+    # -- set-up -------------------------------------------------------------------------
+
+    def _prepare(self, mode: str) -> None:
+        os.makedirs(self.out_dir, exist_ok=True)
+        entries = [e for e in os.listdir(self.out_dir) if not e.endswith(TMP_SUFFIX)]
+        if mode == "append" and entries:
+            self._load_existing()
+        elif mode == "overwrite":
+            self._remove_dataset_files()
+        elif entries and mode == "create":
+            raise DatasetExistsError(
+                f"output directory is not empty ({len(entries)} entries); pass mode='overwrite' or mode='append'",
+                file=self.out_dir,
+            )
+
+    def _remove_dataset_files(self) -> None:
+        for name in os.listdir(self.out_dir):
+            if name.startswith(("shard-", ".shard-")) or name in (layout.MANIFEST, layout.SCENES, layout.FRAMES, layout.FAILURES) or name.endswith(TMP_SUFFIX):
+                os.remove(os.path.join(self.out_dir, name))
+
+    def _load_existing(self) -> None:
+        from dynamicverse.io.reader import open_dataset
+
+        existing = open_dataset(self.out_dir)
+        if existing.manifest["rgb_format"] != self.rgb_format:
+            raise SchemaError(
+                f"cannot append rgb_format={self.rgb_format!r} to a dataset written with {existing.manifest['rgb_format']!r}",
+                file=self.out_dir,
+                field="rgb_format",
+            )
+        self._scene_rows = existing.scenes.to_pylist()
+        self._frame_rows = existing.frames.to_pylist()
+        self._shards = list(existing.manifest["shards"])
+        self._scene_ids = set(existing.scene_ids)
+        self._shard_index = len(self._shards)
+
+    # -- writing ------------------------------------------------------------------------
+
+    def write_scene(self, scene: Scene) -> None:
+        """Write one scene's frames and record its catalog rows.
+
+        On any error the scene's frames are removed from the shards, nothing of it reaches
+        the catalog, and the error is raised with the scene (and frame) named.
+        """
+        info = scene.info
+        if info.id in self._scene_ids:
+            raise SchemaError(f"duplicate scene id {info.id!r}: scene ids must be unique in a dataset", scene=info.id, field="id")
+        start = self._checkpoint()
+        rows: list[dict] = []
+        out_of_range = 0
+        frames = scene.iter_frames()
+        if self.progress:
+            from tqdm import tqdm
+
+            frames = tqdm(frames, total=info.num_frames, desc=f"write {info.id}", unit="frame", leave=False)
+        try:
+            for frame in frames:
+                row, clipped = self._write_frame(info.id, frame, info.modalities)
+                rows.append(row)
+                out_of_range += clipped
+        except BaseException as err:
+            self._restore(start)
+            if isinstance(err, DynamicVerseError):
+                raise err.with_context(scene=info.id)
+            raise
+        self._publish_pending()
+        if out_of_range:
+            warnings.warn(
+                f"scene {info.id}: {out_of_range} depth values outside "
+                f"[{codecs.DEPTH_MIN_M}, {codecs.DEPTH_MAX_M}] m were stored as invalid (0)",
+                stacklevel=2,
+            )
+        from dynamicverse.schemas.arrow import scene_info_to_row
+
+        self._scene_rows.append(scene_info_to_row(info))
+        self._frame_rows.extend(rows)
+        self._scene_ids.add(info.id)
+        self.report.scenes += 1
+        self.report.frames += len(rows)
+
+    def _encode_members(self, frame: Frame, modalities: tuple[str, ...]) -> tuple[list[tuple[str, bytes]], int]:
+        if self.rgb_format == "jpg":
+            rgb = codecs.encode_rgb_jpg(frame.rgb, self.jpeg_quality)
+        else:
+            rgb = codecs.encode_rgb_png(frame.rgb)
+        members = [("rgb", rgb)]
+        out_of_range = 0
+        for name in OPTIONAL_FRAME_FIELDS:
+            if name in modalities:
+                value = getattr(frame, name)
+                if name == "depth":
+                    data, out_of_range = codecs.encode_depth(value)
+                else:
+                    data = codecs.ENCODERS[name](value)
+                members.append((name, data))
+        members.append(("camera", codecs.encode_camera(frame.K, frame.cam2world, frame.timestamp, frame.index)))
+        return members, out_of_range
+
+    def _write_frame(self, scene_id: str, frame: Frame, modalities: tuple[str, ...]) -> tuple[dict, int]:
+        members, out_of_range = self._encode_members(frame, modalities)
+        key = layout.sample_key(scene_id, frame.index)
+        names = [f"{key}.{codecs.member_name(name, self.rgb_format)}" for name, _ in members]
+        sample_bytes = sum(len(data) + 2048 for _, data in members)
+        shard = self._shard_for(sample_bytes)
+        row = {
+            "scene_id": scene_id,
+            "frame_index": frame.index,
+            "timestamp": frame.timestamp,
+            "shard": layout.shard_name(self._shard_index),
+            "key": key,
+            "K": frame.K.reshape(-1).tolist(),
+            "cam2world": frame.cam2world.reshape(-1).tolist(),
+        }
+        for (name, data), member in zip(members, names):
+            row[f"{name}_offset"] = shard.add(member, data)
+            row[f"{name}_size"] = len(data)
+        shard.num_samples += 1
+        return row, out_of_range
+
+    def _shard_for(self, sample_bytes: int) -> TarShard:
+        if self._shard is not None and self._shard.num_samples and self._shard.offset + sample_bytes > self.max_shard_bytes:
+            self._shard.finish()
+            self._pending.append(self._shard)
+            self._shard = None
+            self._shard_index += 1
+        if self._shard is None:
+            path = os.path.join(self.out_dir, layout.shard_name(self._shard_index))
+            self._shard = TarShard(tmp_name(path), self._shard_index)
+        return self._shard
+
+    # -- scene-level transactions -------------------------------------------------------
+
+    def _checkpoint(self) -> tuple[int, int, int]:
+        shard = self._shard
+        return self._shard_index, (shard.offset if shard else 0), (shard.num_samples if shard else 0)
+
+    def _restore(self, checkpoint: tuple[int, int, int]) -> None:
+        """Remove everything written since ``checkpoint`` (the failed scene's frames)."""
+        index, offset, num_samples = checkpoint
+        keep = None
+        for shard in self._pending + ([self._shard] if self._shard else []):
+            if shard.index == index:
+                keep = shard
+            else:
+                shard.discard()
+        if keep is not None:
+            keep.rewind(offset, num_samples)
+        self._pending, self._shard, self._shard_index = [], keep, index
+
+    def _publish_pending(self) -> None:
+        """Give shards completed during the last scene their final names."""
+        for shard in self._pending:
+            self._publish_shard(shard)
+        self._pending = []
+
+    def _publish_shard(self, shard: TarShard) -> None:
+        name = layout.shard_name(len(self._shards))
+        path = os.path.join(self.out_dir, name)
+        publish(shard.tmp_path, path)
+        size = os.path.getsize(path)
+        self._shards.append({"name": name, "num_samples": shard.num_samples, "bytes": size, "sha256": sha256_of(path)})
+        self.report.shards.append(name)
+        self.report.bytes += size
+
+    # -- finishing ----------------------------------------------------------------------
+
+    def close(self) -> WriteReport:
+        """Finish the last shard, write ``frames.parquet``, ``scenes.parquet``, then ``manifest.json``."""
+        if self._closed:
+            return self.report
+        self._closed = True
+        if self._shard is not None:
+            if self._shard.num_samples:
+                self._shard.finish()
+                self._publish_shard(self._shard)
+            else:
+                self._shard.discard()
+            self._shard = None
+        import pyarrow as pa
+
+        from dynamicverse import __version__
+        from dynamicverse.schemas.arrow import FRAMES_SCHEMA, SCENES_SCHEMA
+
+        scenes_path = os.path.join(self.out_dir, layout.SCENES)
+        frames_path = os.path.join(self.out_dir, layout.FRAMES)
+        write_parquet_atomic(pa.Table.from_pylist(self._frame_rows, schema=FRAMES_SCHEMA), frames_path)
+        write_parquet_atomic(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), scenes_path)
+        if self.report.failures:
+            write_bytes_atomic(os.path.join(self.out_dir, layout.FAILURES), json.dumps(self.report.failures, indent=2).encode())
+        manifest = {
+            "format": layout.FORMAT_NAME,
+            "schema_version": SCHEMA_VERSION,
+            "package_version": __version__,
+            "rgb_format": self.rgb_format,
+            "depth_encoding": codecs.depth_encoding(),
+            "num_scenes": len(self._scene_rows),
+            "num_frames": len(self._frame_rows),
+            "shards": self._shards,
+            "catalog": {layout.SCENES: sha256_of(scenes_path), layout.FRAMES: sha256_of(frames_path)},
+        }
+        write_bytes_atomic(os.path.join(self.out_dir, layout.MANIFEST), (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
+        return self.report
+
+    def __enter__(self) -> "ShardWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            for shard in self._pending + ([self._shard] if self._shard else []):
+                shard.discard()
+
+
+def write_dataset(
+    scenes: Iterable[Scene],
+    out_dir: str | os.PathLike,
+    *,
+    on_error: str = "raise",
+    **writer_options,
+) -> WriteReport:
+    """Write ``scenes`` to ``out_dir`` (see :class:`ShardWriter` for the options).
+
+    Args:
+        scenes: scenes to write, consumed one at a time.
+        out_dir: dataset directory.
+        on_error: ``"raise"`` stops at the first failing scene (nothing is published);
+            ``"skip"`` records the failure (in the report and ``failures.json``) and goes on.
+
+    Returns:
+        A :class:`WriteReport`.
+    """
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
+    writer = ShardWriter(out_dir, **writer_options)
+    with writer:
+        for scene in scenes:
+            try:
+                writer.write_scene(scene)
+            except DynamicVerseError as err:
+                if on_error == "raise":
+                    raise
+                writer.report.failures.append(
+                    {"scene_id": scene.info.id, "error": type(err).__name__, "message": str(err), "traceback": traceback.format_exc()}
+                )
+    return writer.report

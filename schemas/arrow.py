@@ -1,0 +1,155 @@
+"""Arrow schemas of the catalog tables and conversions between schema objects and rows.
+
+``scenes.parquet`` holds one row per scene (:data:`SCENES_SCHEMA`, every field of
+:class:`SceneInfo`, objects and captions nested); ``frames.parquet`` one row per frame
+(:data:`FRAMES_SCHEMA`) with its camera and where each member lies in which shard.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+
+from dynamicverse.schemas.frame import OPTIONAL_FRAME_FIELDS
+from dynamicverse.schemas.scene import Boxes3D, Captions, Provenance, Quality, SceneInfo, SceneObject
+
+#: Members of a frame sample, by field. ``rgb``'s extension is the dataset's ``rgb_format``.
+MEMBER_FIELDS = ("rgb", *OPTIONAL_FRAME_FIELDS, "camera")
+
+_vec3 = pa.list_(pa.float64(), 3)
+
+BOXES_TYPE = pa.struct(
+    [
+        ("frames", pa.list_(pa.int32())),
+        ("center", pa.list_(_vec3)),
+        ("size", pa.list_(_vec3)),
+        ("rotation", pa.list_(pa.list_(pa.float64(), 4))),
+    ]
+)
+
+OBJECT_TYPE = pa.struct(
+    [
+        ("id", pa.int32()),
+        ("category", pa.string()),
+        ("frames", pa.list_(pa.int32())),
+        ("caption", pa.string()),
+        ("dynamic", pa.bool_()),
+        ("boxes", BOXES_TYPE),
+    ]
+)
+
+SCENES_SCHEMA = pa.schema(
+    [
+        ("scene_id", pa.string()),
+        ("source", pa.string()),
+        ("split", pa.string()),
+        ("license", pa.string()),
+        ("fps", pa.float64()),
+        ("height", pa.int32()),
+        ("width", pa.int32()),
+        ("num_frames", pa.int32()),
+        ("modalities", pa.list_(pa.string())),
+        ("categories", pa.list_(pa.string())),
+        ("objects", pa.list_(OBJECT_TYPE)),
+        ("captions", pa.struct([("scene", pa.string()), ("camera", pa.string()), ("summary", pa.string())])),
+        (
+            "provenance",
+            pa.struct(
+                [
+                    ("package_version", pa.string()),
+                    ("pipeline_config_hash", pa.string()),
+                    ("modality_sources", pa.map_(pa.string(), pa.string())),
+                ]
+            ),
+        ),
+        ("quality", pa.struct([("score", pa.float64()), ("features", pa.map_(pa.string(), pa.float64()))])),
+    ]
+)
+
+FRAMES_SCHEMA = pa.schema(
+    [
+        ("scene_id", pa.string()),
+        ("frame_index", pa.int32()),
+        ("timestamp", pa.float64()),
+        ("shard", pa.string()),
+        ("key", pa.string()),
+        ("K", pa.list_(pa.float64(), 9)),
+        ("cam2world", pa.list_(pa.float64(), 16)),
+        *[(f"{name}_offset", pa.int64()) for name in MEMBER_FIELDS],
+        *[(f"{name}_size", pa.int64()) for name in MEMBER_FIELDS],
+    ]
+)
+
+
+def scene_info_to_row(info: SceneInfo) -> dict:
+    """One ``scenes.parquet`` row (a dict matching :data:`SCENES_SCHEMA`)."""
+    return {
+        "scene_id": info.id,
+        "source": info.source,
+        "split": info.split,
+        "license": info.license,
+        "fps": info.fps,
+        "height": info.height,
+        "width": info.width,
+        "num_frames": info.num_frames,
+        "modalities": list(info.modalities),
+        "categories": sorted({obj.category for obj in info.objects}),
+        "objects": [_object_to_row(obj) for obj in info.objects],
+        "captions": {"scene": info.captions.scene, "camera": info.captions.camera, "summary": info.captions.summary},
+        "provenance": {
+            "package_version": info.provenance.package_version,
+            "pipeline_config_hash": info.provenance.pipeline_config_hash,
+            "modality_sources": sorted(info.provenance.modality_sources.items()),
+        },
+        "quality": {"score": info.quality.score, "features": sorted(info.quality.features.items())},
+    }
+
+
+def scene_info_from_row(row: dict) -> SceneInfo:
+    """Rebuild (and so re-validate) a :class:`SceneInfo` from a ``scenes.parquet`` row."""
+    prov, quality, captions = row["provenance"], row["quality"], row["captions"]
+    return SceneInfo(
+        id=row["scene_id"],
+        source=row["source"],
+        split=row["split"],
+        license=row["license"],
+        fps=row["fps"],
+        height=row["height"],
+        width=row["width"],
+        num_frames=row["num_frames"],
+        modalities=tuple(row["modalities"]),
+        objects=[_object_from_row(obj) for obj in row["objects"]],
+        captions=Captions(**captions),
+        provenance=Provenance(
+            package_version=prov["package_version"],
+            pipeline_config_hash=prov["pipeline_config_hash"],
+            modality_sources=dict(prov["modality_sources"] or []),
+        ),
+        quality=Quality(score=quality["score"], features=dict(quality["features"] or [])),
+    )
+
+
+def _object_to_row(obj: SceneObject) -> dict:
+    boxes = None
+    if obj.boxes is not None:
+        boxes = {
+            "frames": obj.boxes.frames.tolist(),
+            "center": obj.boxes.center.tolist(),
+            "size": obj.boxes.size.tolist(),
+            "rotation": obj.boxes.rotation.tolist(),
+        }
+    return {"id": obj.id, "category": obj.category, "frames": obj.frames, "caption": obj.caption, "dynamic": obj.dynamic, "boxes": boxes}
+
+
+def _object_from_row(row: dict) -> SceneObject:
+    boxes = row["boxes"]
+    if boxes is not None:
+        boxes = Boxes3D(
+            frames=np.asarray(boxes["frames"], dtype=np.int64),
+            center=np.asarray(boxes["center"], dtype=np.float64).reshape(-1, 3),
+            size=np.asarray(boxes["size"], dtype=np.float64).reshape(-1, 3),
+            rotation=np.asarray(boxes["rotation"], dtype=np.float64).reshape(-1, 4),
+        )
+    return SceneObject(
+        id=row["id"], category=row["category"], frames=list(row["frames"]), caption=row["caption"], dynamic=row["dynamic"], boxes=boxes
+    )
