@@ -1,1 +1,15 @@
-"""placeholder"""
+"""PyTorch datasets over DynamicVerse shards (see docs/loaders.md).
+
+- :class:`FrameDataset`, :class:`ClipDataset`, :class:`SceneDataset`: map-style, random access
+  through the catalog's byte offsets.
+- :class:`ClipStream`: an ``IterableDataset`` streaming shards over DDP ranks and workers,
+  with exact mid-epoch resumption.
+- :func:`collate`: batches items with different numbers of objects.
+"""
+
+from dynamicverse.loaders.collate import collate
+from dynamicverse.loaders.items import MODALITIES
+from dynamicverse.loaders.mapstyle import ClipDataset, FrameDataset, SceneDataset, SceneSource
+from dynamicverse.loaders.stream import ClipStream
+
+__all__ = ["MODALITIES", "ClipDataset", "ClipStream", "FrameDataset", "SceneDataset", "SceneSource", "collate"]

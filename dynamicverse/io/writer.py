@@ -155,7 +155,7 @@ class ShardWriter:
             frames = tqdm(frames, total=info.num_frames, desc=f"write {info.id}", unit="frame", leave=False)
         try:
             for frame in frames:
-                row, clipped = self._write_frame(info.id, frame, info.modalities)
+                row, clipped = self._write_frame(info, frame)
                 rows.append(row)
                 out_of_range += clipped
         except BaseException as err:
@@ -196,12 +196,16 @@ class ShardWriter:
         members.append(("camera", codecs.encode_camera(frame.K, frame.cam2world, frame.timestamp, frame.index)))
         return members, out_of_range
 
-    def _write_frame(self, scene_id: str, frame: Frame, modalities: tuple[str, ...]) -> tuple[dict, int]:
-        members, out_of_range = self._encode_members(frame, modalities)
+    def _write_frame(self, info, frame: Frame) -> tuple[dict, int]:
+        scene_id = info.id
+        members, out_of_range = self._encode_members(frame, info.modalities)
         key = layout.sample_key(scene_id, frame.index)
         names = [f"{key}.{codecs.member_name(name, self.rgb_format)}" for name, _ in members]
-        sample_bytes = sum(len(data) + 2048 for _, data in members)
-        shard = self._shard_for(sample_bytes)
+        sample_bytes = sum(len(data) + 1024 for _, data in members)  # data + header + padding
+        # Before a scene's first frame, estimate the whole scene's size from it, so that a
+        # scene that fits in a shard is not split across two (clips stay within a shard).
+        needed = sample_bytes * (info.num_frames if frame.index == 0 else 1)
+        shard = self._shard_for(min(needed, self.max_shard_bytes))
         row = {
             "scene_id": scene_id,
             "frame_index": frame.index,
@@ -217,8 +221,9 @@ class ShardWriter:
         shard.num_samples += 1
         return row, out_of_range
 
-    def _shard_for(self, sample_bytes: int) -> TarShard:
-        if self._shard is not None and self._shard.num_samples and self._shard.offset + sample_bytes > self.max_shard_bytes:
+    def _shard_for(self, needed_bytes: int) -> TarShard:
+        """The shard to write to, after closing the current one if ``needed_bytes`` do not fit."""
+        if self._shard is not None and self._shard.num_samples and self._shard.offset + needed_bytes > self.max_shard_bytes:
             self._shard.finish()
             self._pending.append(self._shard)
             self._shard = None

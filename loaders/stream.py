@@ -1,0 +1,248 @@
+"""Sequential streaming of clips from shard URLs, split over DDP ranks and DataLoader workers.
+
+How an epoch is laid out (deterministic given ``seed``, ``epoch``, ``world_size``):
+
+1. The shards are put in an order: shuffled with ``(seed, epoch)`` when ``shuffle``.
+2. The clips of each shard (from ``frames.parquet``: clips whose frames all lie in that
+   shard) are concatenated in that order into one list of ``N`` clips.
+3. Rank ``r`` takes the contiguous slice ``[r*M, (r+1)*M)`` of that list, where
+   ``M = ceil(N / world_size)`` with ``equalize="pad"`` (positions past the end wrap to the
+   start, so at most ``world_size - 1`` clips are seen twice) or ``M = floor(N / world_size)``
+   with ``equalize="drop"`` (the last ``N mod world_size`` clips of this epoch's order are left
+   out; the order changes each epoch). Every rank therefore yields exactly ``M`` items, and
+   when ``N`` is divisible by ``world_size`` every clip is seen exactly once.
+4. A rank's slice is cut into contiguous parts, one per DataLoader worker. A worker streams
+   the shards its part touches, one at a time, reading only the members it needs, and
+   yields that shard's clips (in a ``(seed, epoch, rank, worker)``-shuffled order when
+   ``shuffle``). Memory: one shard's selected members per worker.
+
+Resumption: :meth:`ClipStream.state_dict` records the epoch and the number of items the
+iterating process has yielded; :meth:`load_state_dict` makes the next iteration skip exactly
+those (without decoding them). With ``num_workers=0`` this is exact as is; with workers use a
+stateful DataLoader that snapshots per-worker dataset state (``torchdata.stateful_dataloader``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from collections.abc import Callable, Iterable, Iterator
+
+import numpy as np
+import torch.utils.data
+
+from dynamicverse.errors import ShardError
+from dynamicverse.io import codecs, fs
+from dynamicverse.loaders.mapstyle import SceneSource
+
+_KEY = re.compile(r"^(?P<key>.+/\d{6})\.(?P<suffix>[^/]+)$")
+
+
+def _dist_defaults(rank: int | None, world_size: int | None) -> tuple[int, int]:
+    import torch.distributed as dist
+
+    initialised = dist.is_available() and dist.is_initialized()
+    if rank is None:
+        rank = dist.get_rank() if initialised else 0
+    if world_size is None:
+        world_size = dist.get_world_size() if initialised else 1
+    if not 0 <= rank < world_size:
+        raise ValueError(f"expected 0 <= rank < world_size, got rank={rank}, world_size={world_size}")
+    return rank, world_size
+
+
+def _dataset_root(urls: "str | os.PathLike | Iterable[str]") -> tuple[str, list[str] | None]:
+    """The dataset root and, for a list of shard URLs, their names."""
+    if isinstance(urls, (str, os.PathLike)):
+        return os.fspath(urls), None
+    urls = [os.fspath(u) for u in urls]
+    if not urls:
+        raise ValueError("expected at least one shard URL")
+    roots = {u.rsplit("/", 1)[0] if fs.is_url(u) else os.path.dirname(u) for u in urls}
+    if len(roots) != 1:
+        raise ValueError(f"shard URLs must lie in one dataset directory, got {sorted(roots)}")
+    return roots.pop(), [u.rsplit("/", 1)[-1] for u in urls]
+
+
+class ClipStream(torch.utils.data.IterableDataset):
+    """An ``IterableDataset`` of clips streamed from shards (local paths or http(s) URLs).
+
+    Args:
+        urls: a dataset root (directory or URL), or a list of shard paths/URLs of one dataset
+            (its catalog is read from beside them).
+        clip_len, stride, frame_step, modalities, transform: as in :class:`ClipDataset`.
+        shuffle: shuffle shard order and clips within a shard, per epoch.
+        seed: base seed of the shuffles.
+        rank, world_size: this process's DDP rank and the number of ranks; default from
+            ``torch.distributed`` when initialised, else 0 and 1.
+        equalize: ``"pad"`` or ``"drop"``: how ranks get equal counts (module docstring).
+    """
+
+    def __init__(
+        self,
+        urls,
+        clip_len: int,
+        *,
+        stride: int | None = None,
+        frame_step: int = 1,
+        modalities: Iterable[str] | None = None,
+        transform: Callable | None = None,
+        shuffle: bool = True,
+        seed: int = 0,
+        rank: int | None = None,
+        world_size: int | None = None,
+        equalize: str = "pad",
+    ) -> None:
+        if equalize not in ("pad", "drop"):
+            raise ValueError(f"equalize must be 'pad' or 'drop', got {equalize!r}")
+        root, names = _dataset_root(urls)
+        self.source = SceneSource(root, modalities, transform)
+        manifest_shards = [s["name"] for s in self.source.dataset.manifest["shards"]]
+        unknown = sorted(set(names or []) - set(manifest_shards))
+        if unknown:
+            raise ShardError(f"shards not listed in the dataset's manifest: {unknown}", file=root)
+        self.shards = names or manifest_shards
+        self.clip_len, self.frame_step = clip_len, frame_step
+        self.stride = clip_len if stride is None else stride
+        self.shuffle, self.seed, self.equalize = shuffle, seed, equalize
+        self.rank, self.world_size = _dist_defaults(rank, world_size)
+        self.epoch = 0
+        self._consumed = 0
+        self._clips_by_shard = self._index_clips()
+
+    # -- planning -----------------------------------------------------------------------
+
+    def _index_clips(self) -> dict[str, list[tuple[str, int]]]:
+        """Clips ``(scene_id, start)`` lying wholly inside each shard, in shard order."""
+        frames = self.source.dataset.frames
+        shard_col = np.asarray(frames["shard"].to_pylist(), dtype=object)
+        scene_col = np.asarray(frames["scene_id"].to_pylist(), dtype=object)
+        index_col = frames["frame_index"].to_numpy()
+        span = (self.clip_len - 1) * self.frame_step + 1
+        clips: dict[str, list[tuple[str, int]]] = {name: [] for name in self.shards}
+        if len(shard_col) == 0:
+            return clips
+        breaks = np.flatnonzero((shard_col[1:] != shard_col[:-1]) | (scene_col[1:] != scene_col[:-1])) + 1
+        for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(shard_col)]):
+            shard = shard_col[lo]
+            if shard not in clips:
+                continue
+            first, last = int(index_col[lo]), int(index_col[hi - 1])
+            start = -(-first // self.stride) * self.stride
+            clips[shard].extend((scene_col[lo], s) for s in range(start, last - span + 2, self.stride))
+        return clips
+
+    def _epoch_order(self) -> list[tuple[str, str, int]]:
+        shards = list(self.shards)
+        if self.shuffle:
+            np.random.default_rng([self.seed, self.epoch]).shuffle(shards)
+        return [(shard, sid, start) for shard in shards for sid, start in self._clips_by_shard[shard]]
+
+    def __len__(self) -> int:
+        """Items this rank yields per epoch (the same on every rank)."""
+        n = sum(len(c) for c in self._clips_by_shard.values())
+        return math.ceil(n / self.world_size) if self.equalize == "pad" else n // self.world_size
+
+    def rank_clips(self) -> list[tuple[str, str, int]]:
+        """This rank's ``(shard, scene_id, start)`` clips for the current epoch, in order."""
+        order = self._epoch_order()
+        if not order:
+            return []
+        m = len(self)
+        return [order[i % len(order)] for i in range(self.rank * m, self.rank * m + m)]
+
+    def worker_clips(self, worker: int, num_workers: int) -> list[tuple[str, str, int]]:
+        """The contiguous part of :meth:`rank_clips` that DataLoader worker ``worker`` yields,
+        shuffled within each shard run when ``shuffle``."""
+        clips = self.rank_clips()
+        bounds = np.linspace(0, len(clips), num_workers + 1).round().astype(int)
+        part = clips[bounds[worker]: bounds[worker + 1]]
+        if not self.shuffle:
+            return part
+        rng = np.random.default_rng([self.seed, self.epoch, self.rank, worker])
+        runs: list[list] = []
+        for clip in part:
+            if runs and runs[-1][0][0] == clip[0]:
+                runs[-1].append(clip)
+            else:
+                runs.append([clip])
+        return [run[i] for run in runs for i in rng.permutation(len(run))]
+
+    # -- iteration ----------------------------------------------------------------------
+
+    def set_epoch(self, epoch: int) -> None:
+        """Choose the epoch (for the shuffles); call before each epoch, like ``DistributedSampler``."""
+        self.epoch, self._consumed = int(epoch), 0
+
+    def state_dict(self) -> dict:
+        """Position in the stream: epoch, seed and items yielded so far by this process."""
+        return {"epoch": self.epoch, "seed": self.seed, "consumed": self._consumed}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Resume at ``state``: the next iteration skips the items already yielded."""
+        if state["seed"] != self.seed:
+            raise ValueError(f"state was saved with seed {state['seed']}, this stream has seed {self.seed}")
+        self.epoch, self._consumed = int(state["epoch"]), int(state["consumed"])
+
+    def __iter__(self) -> Iterator[dict]:
+        info = torch.utils.data.get_worker_info()
+        worker, num_workers = (0, 1) if info is None else (info.id, info.num_workers)
+        clips = self.worker_clips(worker, num_workers)[self._consumed:]
+        shard_runs: list[list] = []
+        for clip in clips:
+            if shard_runs and shard_runs[-1][0][0] == clip[0]:
+                shard_runs[-1].append(clip)
+            else:
+                shard_runs.append([clip])
+        for run in shard_runs:
+            members = self._read_shard(run[0][0], run)
+            for _, scene_id, start in run:
+                frames = start + self.frame_step * np.arange(self.clip_len)
+                decoded = {f: [members[(scene_id, int(i), f)] for i in frames] for f in self.source.fields}
+                item = self.source.assemble(scene_id, frames, decoded)
+                self._consumed += 1
+                yield item
+        self._consumed = 0
+
+    def _read_shard(self, shard: str, run: list) -> dict:
+        """Stream one shard, decoding only the members of frames the clips in ``run`` use."""
+        from webdataset.gopen import gopen
+        from webdataset.tariterators import tar_file_iterator
+
+        wanted = {
+            (scene_id, int(start + self.frame_step * t))
+            for _, scene_id, start in run
+            for t in range(self.clip_len)
+        }
+        rgb_format = self.source.dataset.manifest["rgb_format"]
+        url = fs.join(self.source.dataset.root, shard)
+        members: dict = {}
+        stream = gopen(url, "rb")
+        try:
+            for entry in tar_file_iterator(stream, skip_meta=None):
+                name = entry["fname"]
+                match = _KEY.match(name)
+                suffix = name.rsplit(".", 1)[-1]
+                if suffix in codecs.PICKLE_EXTENSIONS:
+                    raise ShardError(f"refusing pickle member {name!r}: shards are data, never code", file=url, field=suffix)
+                if match is None:
+                    raise ShardError(f"unexpected member {name!r} (expected '<scene>/<frame:06d>.<field>')", file=url)
+                scene_id, frame_str = match["key"].rsplit("/", 1)
+                field = codecs.field_of_member(match["suffix"], rgb_format)
+                if (scene_id, int(frame_str)) in wanted and field in self.source.fields:
+                    try:
+                        members[(scene_id, int(frame_str), field)] = codecs.DECODERS[field](entry["data"])
+                    except ShardError as err:
+                        raise err.with_context(file=url, scene=scene_id, frame=int(frame_str), field=field)
+        except (OSError, EOFError, ValueError) as err:
+            if isinstance(err, ShardError):
+                raise
+            raise ShardError(f"cannot read tar stream: {err}", file=url) from None
+        finally:
+            stream.close()
+        missing = [(s, f) for s, f in sorted(wanted) for fld in self.source.fields if (s, f, fld) not in members]
+        if missing:
+            scene_id, frame = missing[0]
+            raise ShardError(f"{len(missing)} members missing from the shard, first at {scene_id}/{frame:06d}", file=url, scene=scene_id, frame=frame)
+        return members
