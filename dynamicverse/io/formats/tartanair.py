@@ -1,0 +1,96 @@
+"""TartanAir (https://theairlab.org/tartanair-dataset/) ground truth.
+
+* ``pose_left.txt``: one line per frame, ``tx ty tz qx qy qz qw`` (7 numbers, no timestamp),
+  the camera-to-world pose in NED axes: the camera body frame is x forward, y right, z down,
+  and so is the world frame. :func:`ned_to_opencv_cam2world` re-expresses both frames in the
+  OpenCV axes (x right, y down, z forward), as the TartanAir tools' ``ned2cam`` does.
+* ``depth_left/XXXXXX_left_depth.npy``: (480, 640) float32 z-depth in metres.
+* Intrinsics are fixed: fx = fy = 320, cx = 320, cy = 240 (640x480 images).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dynamicverse.errors import FormatError
+from dynamicverse.io.formats._common import PathLike, parse_floats, read_text_rows
+from dynamicverse.io.formats.tum import poses_from_tum_rows
+
+#: TartanAir pinhole intrinsics (pixels) of its 640x480 images.
+TARTANAIR_K = np.array([[320.0, 0.0, 320.0], [0.0, 320.0, 240.0], [0.0, 0.0, 1.0]])
+
+#: Columns: the OpenCV axes (x right, y down, z forward) expressed in NED axes (x fwd, y right, z down).
+_OPENCV_IN_NED = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def ned_to_opencv_cam2world(cam2world_ned: np.ndarray) -> np.ndarray:
+    """Convert NED camera-to-world poses (camera and world frames NED) to the OpenCV convention.
+
+    With ``M`` the 3x3 matrix whose columns are the OpenCV axes in NED coordinates, the result
+    is ``diag(M^T, 1) @ T_ned @ diag(M, 1)``: the camera frame becomes x right / y down / z
+    forward and the world frame is re-expressed the same way (x east, y down, z north).
+
+    Args:
+        cam2world_ned: (..., 4, 4) float rigid transforms.
+
+    Returns:
+        (..., 4, 4) float64 cam2world in OpenCV axes, metres.
+    """
+    T = np.asarray(cam2world_ned, dtype=np.float64)
+    C = np.eye(4)
+    C[:3, :3] = _OPENCV_IN_NED
+    return C.T @ T @ C
+
+
+def read_tartanair_poses(path: PathLike) -> np.ndarray:
+    """Read ``pose_left.txt`` / ``pose_right.txt``.
+
+    Returns:
+        (N, 4, 4) float64 cam2world in the OpenCV convention (see :func:`ned_to_opencv_cam2world`).
+
+    Raises:
+        FormatError: a line without 7 numbers, a non-number, or a zero quaternion.
+    """
+    rows = read_text_rows(path, 7, field="poses")
+    if not rows:
+        raise FormatError("no poses in file", file=str(path), field="poses")
+    return ned_to_opencv_cam2world(poses_from_tum_rows(parse_floats(rows, path, field="poses"), path))
+
+
+def read_tartanair_depth(path: PathLike) -> np.ndarray:
+    """Read a ``*_depth.npy``: (H, W) float32 z-depth in metres; non-finite or negative values become 0.
+
+    Raises:
+        FormatError: the file is not a 2-D float ``.npy`` array.
+    """
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except (ValueError, OSError, EOFError) as err:
+        raise FormatError(f"not a readable .npy array: {err}", file=str(path), field="depth") from None
+    if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.floating):
+        raise FormatError(
+            f"expected an (H, W) float array, got {depth.dtype} {depth.shape}", file=str(path), field="depth"
+        )
+    depth = depth.astype(np.float32)
+    depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+    return depth
+
+
+def read_tartanair_sequence(folder: PathLike, camera: str = "left") -> tuple[np.ndarray, np.ndarray]:
+    """Read ``pose_<camera>.txt`` and ``depth_<camera>/*.npy`` of a trajectory folder (e.g. ``P000``).
+
+    Returns:
+        ``(depth, cam2world)``: (T, H, W) float32 metres and (T, 4, 4) float64 OpenCV cam2world.
+    """
+    folder = Path(folder)
+    poses = read_tartanair_poses(folder / f"pose_{camera}.txt")
+    files = sorted((folder / f"depth_{camera}").glob("*.npy"))
+    if len(files) != len(poses):
+        raise FormatError(
+            f"{len(files)} depth files but {len(poses)} poses", file=str(folder / f"pose_{camera}.txt")
+        )
+    return np.stack([read_tartanair_depth(f) for f in files]), poses
