@@ -307,13 +307,13 @@ def test_tum_depth_roundtrip_and_bad(tmp_path):
 def test_tartanair_ned_to_opencv(tmp_path):
     # A camera at the NED origin looking north (NED body x forward = world x): in OpenCV
     # axes it looks along +z, its right (NED y, east) is +x, its down (NED z) is +y.
-    T = tartanair.ned_to_opencv_cam2world(np.eye(4))
+    T = tartanair.tartanair_ned_to_opencv(np.eye(4))
     np.testing.assert_allclose(T, np.eye(4))
     # Camera yawed 90 degrees to the east, 2 m north and 1 m up (NED z = -1).
     T_ned = np.eye(4)
     T_ned[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
     T_ned[:3, 3] = [2.0, 0.0, -1.0]
-    T_cv = tartanair.ned_to_opencv_cam2world(T_ned)
+    T_cv = tartanair.tartanair_ned_to_opencv(T_ned)
     forward_cv = T_cv[:3, :3] @ [0, 0, 1]  # optical axis in the OpenCV-axes world
     np.testing.assert_allclose(forward_cv, [1, 0, 0], atol=1e-12)  # east = world x
     np.testing.assert_allclose(T_cv[:3, 3], [0.0, -1.0, 2.0], atol=1e-12)  # east 0, down -1, north 2
@@ -326,7 +326,7 @@ def test_tartanair_pose_file_and_depth(tmp_path):
     q = Rotation.from_matrix(poses[:, :3, :3]).as_quat()
     np.savetxt(tmp_path / "pose_left.txt", np.concatenate([poses[:, :3, 3], q], axis=1))
     T = tartanair.read_tartanair_poses(tmp_path / "pose_left.txt")
-    np.testing.assert_allclose(T, tartanair.ned_to_opencv_cam2world(poses), atol=1e-9)
+    np.testing.assert_allclose(T, tartanair.tartanair_ned_to_opencv(poses), atol=1e-9)
     (tmp_path / "depth_left").mkdir()
     for i in range(3):
         np.save(tmp_path / f"depth_left/{i:06d}_left_depth.npy", np.full((2, 3), i + 1.0, np.float32))

@@ -2,7 +2,7 @@
 
 * ``pose_left.txt``: one line per frame, ``tx ty tz qx qy qz qw`` (7 numbers, no timestamp),
   the camera-to-world pose in NED axes: the camera body frame is x forward, y right, z down,
-  and so is the world frame. :func:`ned_to_opencv_cam2world` re-expresses both frames in the
+  and so is the world frame. :func:`tartanair_ned_to_opencv` re-expresses both frames in the
   OpenCV axes (x right, y down, z forward), as the TartanAir tools' ``ned2cam`` does.
 * ``depth_left/XXXXXX_left_depth.npy``: (480, 640) float32 z-depth in metres.
 * Intrinsics are fixed: fx = fy = 320, cx = 320, cy = 240 (640x480 images).
@@ -21,34 +21,34 @@ from dynamicverse.io.formats.tum import poses_from_tum_rows
 #: TartanAir pinhole intrinsics (pixels) of its 640x480 images.
 TARTANAIR_K = np.array([[320.0, 0.0, 320.0], [0.0, 320.0, 240.0], [0.0, 0.0, 1.0]])
 
-#: Columns: the OpenCV axes (x right, y down, z forward) expressed in NED axes (x fwd, y right, z down).
-_OPENCV_IN_NED = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+def tartanair_ned_to_opencv(cam2world_ned: np.ndarray) -> np.ndarray:
+    """Convert TartanAir NED camera-to-world poses (camera and world frames NED) to OpenCV.
 
-
-def ned_to_opencv_cam2world(cam2world_ned: np.ndarray) -> np.ndarray:
-    """Convert NED camera-to-world poses (camera and world frames NED) to the OpenCV convention.
-
-    With ``M`` the 3x3 matrix whose columns are the OpenCV axes in NED coordinates, the result
-    is ``diag(M^T, 1) @ T_ned @ diag(M, 1)``: the camera frame becomes x right / y down / z
-    forward and the world frame is re-expressed the same way (x east, y down, z north).
+    A numpy front end of :func:`dynamicverse.geometry.conventions.ned_to_opencv_cam2world`
+    (``world="opencv"``): with ``M`` the matrix whose columns are the OpenCV axes in NED
+    coordinates, the result is ``diag(M^T, 1) @ T_ned @ diag(M, 1)``; the camera frame becomes
+    x right / y down / z forward and the world is re-expressed the same way (x east, y down,
+    z north), as TartanAir's own ``ned2cam``.
 
     Args:
-        cam2world_ned: (..., 4, 4) float rigid transforms.
+        cam2world_ned: (..., 4, 4) rigid transforms, metres.
 
     Returns:
         (..., 4, 4) float64 cam2world in OpenCV axes, metres.
     """
-    T = np.asarray(cam2world_ned, dtype=np.float64)
-    C = np.eye(4)
-    C[:3, :3] = _OPENCV_IN_NED
-    return C.T @ T @ C
+    import torch
+
+    from dynamicverse.geometry.conventions import ned_to_opencv_cam2world
+
+    T = torch.as_tensor(np.asarray(cam2world_ned, dtype=np.float64))
+    return ned_to_opencv_cam2world(T, world="opencv").numpy().astype(np.float64)
 
 
 def read_tartanair_poses(path: PathLike) -> np.ndarray:
     """Read ``pose_left.txt`` / ``pose_right.txt``.
 
     Returns:
-        (N, 4, 4) float64 cam2world in the OpenCV convention (see :func:`ned_to_opencv_cam2world`).
+        (N, 4, 4) float64 cam2world in the OpenCV convention (see :func:`tartanair_ned_to_opencv`).
 
     Raises:
         FormatError: a line without 7 numbers, a non-number, or a zero quaternion.
@@ -56,7 +56,7 @@ def read_tartanair_poses(path: PathLike) -> np.ndarray:
     rows = read_text_rows(path, 7, field="poses")
     if not rows:
         raise FormatError("no poses in file", file=str(path), field="poses")
-    return ned_to_opencv_cam2world(poses_from_tum_rows(parse_floats(rows, path, field="poses"), path))
+    return tartanair_ned_to_opencv(poses_from_tum_rows(parse_floats(rows, path, field="poses"), path))
 
 
 def read_tartanair_depth(path: PathLike) -> np.ndarray:
