@@ -14,7 +14,7 @@ from dynamicverse.schemas.checks import as_array, check_intrinsics, check_rigid
 OPTIONAL_FRAME_FIELDS = ("depth", "depth_confidence", "instance_mask", "dynamic_mask")
 
 
-@dataclass
+@dataclass(eq=False)
 class Frame:
     """One video frame with its camera, depth and masks.
 

@@ -33,7 +33,7 @@ def sanitize_scene_id(raw: str) -> str:
     return cleaned
 
 
-@dataclass
+@dataclass(eq=False)
 class Boxes3D:
     """Oriented 3D boxes of one object over the frames where it was measured."""
 
@@ -57,6 +57,11 @@ class Boxes3D:
         if n and self.size.min() <= 0:
             raise SchemaError(f"expected positive box sizes, got min {self.size.min()}", field="boxes.size")
         check_unit_quaternions(self.rotation, "boxes.rotation")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Boxes3D):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in ("frames", "center", "size", "rotation"))
 
 
 @dataclass

@@ -9,7 +9,7 @@ field                     member             encoding
 ``depth``                 ``depth.png``      16-bit PNG of log-depth (see below)
 ``depth_confidence``      ``conf.png``       16-bit PNG, value / 65535
 ``instance_mask``         ``mask.png``       16-bit PNG of object ids
-``dynamic_mask``          ``dynamic.png``    8-bit PNG, 0 / 1
+``dynamic_mask``          ``dynamic.png``    8-bit PNG, 0 / 255
 ``camera``                ``camera.json``    ``K``, ``cam2world``, ``timestamp`` as JSON
 ========================  =================  ==============================================
 
@@ -144,7 +144,7 @@ def decode_instance_mask(data: bytes) -> np.ndarray:
 
 
 def encode_dynamic_mask(mask: np.ndarray) -> bytes:
-    return _png(mask.astype(np.uint8))
+    return _png(mask.astype(np.uint8) * 255)
 
 
 def decode_dynamic_mask(data: bytes) -> np.ndarray:
