@@ -12,7 +12,7 @@ import importlib
 import sys
 
 #: Command modules, in the order ``--help`` lists them.
-COMMANDS = ["info", "validate", "preview", "export", "demo"]
+COMMANDS = ["info", "validate", "preview", "export", "eval", "demo"]
 
 
 def build_parser() -> argparse.ArgumentParser:
