@@ -249,11 +249,16 @@ def _median(v: torch.Tensor) -> torch.Tensor:
     lo = torch.kthvalue(v, (n + 1) // 2).values
     if n % 2 == 1:
         return lo
-    hi = torch.kthvalue(v, n // 2 + 1).values
+    # The (n/2 + 1)-th smallest: lo itself if it is repeated, else the next larger value.
+    if int((v <= lo).sum()) > n // 2:
+        return lo
+    hi = v[v > lo].min()
     return 0.5 * (lo + hi)
 
 
-def _lsq_scale_shift(p: torch.Tensor, g: torch.Tensor, weights: torch.Tensor | None = None) -> tuple[float, float] | None:
+def _lsq_scale_shift(
+    p: torch.Tensor, g: torch.Tensor, weights: torch.Tensor | None = None
+) -> tuple[float, float] | None:
     """Weighted least squares ``g ~ s p + b``; None when ``p`` has no spread."""
     w = torch.ones_like(p) if weights is None else weights
     sw = w.sum()
@@ -262,7 +267,7 @@ def _lsq_scale_shift(p: torch.Tensor, g: torch.Tensor, weights: torch.Tensor | N
     pc = p - mp
     var = (w * pc * pc).sum()
     ref = (w * p * p).sum()
-    if not bool(var > 1e-24 * ref) or not bool(var > 0):
+    if not bool(var > 1e-24 * ref):  # also catches var == 0 (constant prediction)
         return None
     s = (w * pc * (g - mg)).sum() / var
     b = mg - s * mp
@@ -289,33 +294,67 @@ def _scale_shift_or_fallback(p: torch.Tensor, g: torch.Tensor, field: str) -> tu
     return _lsq_scale(p, g, field), 0.0
 
 
-def _l1_scale_shift(p: torch.Tensor, g: torch.Tensor, iters: int = 200) -> tuple[float, float] | None:
-    """Minimise ``sum |g - (s p + b)|`` by iteratively reweighted least squares.
+def _l1_scale_shift(p: torch.Tensor, g: torch.Tensor, irls_iters: int = 10) -> tuple[float, float] | None:
+    """Minimise ``sum |g - (s p + b)|`` exactly (to floating-point resolution).
 
-    Weights ``1 / max(|r|, delta)``; ``delta`` is tiny relative to the data, so residuals of
-    exactly fitting pixels get large weights and the fit converges to the L1 optimum (which
-    interpolates at least two data points). The shift is finally re-set to the exact L1
-    optimum for the found scale, ``median(g - s p)``.
+    For a fixed scale the optimal shift is ``b*(s) = median(g - s p)``, and the profile
+    ``f(s) = sum |g - s p - b*(s)|`` is convex and piecewise linear in ``s``, with slope
+    ``-sum p_i sign(r_i)`` at the optimal shift. So: a few iteratively reweighted
+    least-squares steps (weights ``1 / max(|r|, delta)``) give a starting scale, a bracket
+    where the slope changes sign is grown around it, and bisection on the slope's sign
+    pins the minimiser down; finally ``b = median(g - s p)``.
     """
     fit = _lsq_scale_shift(p, g)
     if fit is None:
         return None
-    # Start from the least-squares fit; the L1 problem is convex, IRLS moves to its optimum.
     s, b = fit
     mag = float(g.abs().mean()) or 1.0
     delta = 1e-9 * mag
-    for _ in range(iters):
-        r = (g - (s * p + b)).abs()
-        w = 1.0 / r.clamp_min(delta)
+    for _ in range(irls_iters):
+        w = 1.0 / (g - (s * p + b)).abs().clamp_min(delta)
         new = _lsq_scale_shift(p, g, w)
         if new is None:
             break
-        ds, db = abs(new[0] - s), abs(new[1] - b)
         s, b = new
-        if ds <= 1e-13 * max(1.0, abs(s)) and db <= 1e-13 * max(mag, abs(b)):
+
+    def slope(scale: float) -> float:
+        r = g - scale * p
+        # The mid-point median balances the signs exactly (for even counts the lower median
+        # would leave one zero residual and bias the slope).
+        r = r - _median(r)
+        return float(-(p * torch.sign(r)).sum())
+
+    d0 = slope(s)
+    if d0 == 0.0:
+        return s, float(_median(g - s * p))
+    # Grow a bracket [lo, hi] with slope(lo) < 0 < slope(hi).
+    step = 1e-4 * max(abs(s), 1e-12)
+    direction = -1.0 if d0 > 0 else 1.0
+    other = s
+    for _ in range(200):
+        other = s + direction * step
+        d1 = slope(other)
+        if d1 == 0.0:
+            return other, float(_median(g - other * p))
+        if (d1 > 0) != (d0 > 0):
             break
-    b = float(_median(g - s * p))
-    return s, b
+        s, d0 = other, d1
+        step *= 2.0
+    lo, hi = (s, other) if d0 < 0 else (other, s)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi) or hi - lo <= 1e-11 * max(abs(mid), 1e-300):
+            break
+        d = slope(mid)
+        if d == 0.0:
+            lo = hi = mid
+            break
+        if d < 0:
+            lo = mid
+        else:
+            hi = mid
+    s = 0.5 * (lo + hi)
+    return s, float(_median(g - s * p))
 
 
 def align_depth(
@@ -343,7 +382,10 @@ def align_depth(
       depth. Pixels with ``pred <= 0`` (or non-finite) get ``aligned = 0`` (invalid).
       ``scale`` and ``shift`` are the disparity-space ``s`` (unitless) and ``b`` (1/m).
     * ``"l1_scale_shift"``: ``argmin_{s, b} sum |g - (s p + b)|`` (robust to outliers),
-      solved by iteratively reweighted least squares, then ``b = median(g - s p)``.
+      solved exactly: the optimal shift for a scale is ``median(g - s p)``, and the
+      remaining convex 1-D problem in ``s`` is solved by bisection on its slope (started
+      from a few iteratively reweighted least-squares steps). It costs ~30 medians of the
+      masked pixels (a few tenths of a second for a 640x480 frame on one CPU core).
 
     For the scale-and-shift modes, a prediction that is constant on the mask leaves
     scale and shift inseparable: a scale-only fit is used (shift 0) and a
