@@ -197,3 +197,36 @@ def test_bonn_pose_window():
     est[:30, :3, 3] += 3.0
     ev = P.BONN_POSE.evaluate(est, ref)
     assert ev.ate.rmse < 1e-9 and ev.est_index.tolist() == list(range(30, 140))
+
+
+def depthcrafter_style_reference(pred_disp, gt, max_depth):
+    """The DepthCrafter benchmark's steps, written out from its description (eval.py, metric.py):
+    least squares of gt disparity on predicted disparity over valid pixels, aligned disparity
+    clipped at >= 1e-3, inverted, depth clipped to [1e-3, max], metrics averaged over frames."""
+    valid = (gt > 1e-3) & (gt < max_depth)
+    A = np.stack([pred_disp[valid], np.ones(valid.sum())], axis=1)
+    s, b = np.linalg.lstsq(A, 1.0 / gt[valid], rcond=None)[0]
+    depth = 1.0 / np.clip(s * pred_disp + b, 1e-3, None)
+    depth = np.clip(depth, 1e-3, max_depth)
+    abs_rel, d1 = [], []
+    for t in range(len(gt)):
+        v = valid[t]
+        abs_rel.append(np.mean(np.abs(depth[t][v] - gt[t][v]) / gt[t][v]))
+        d1.append(np.mean(np.maximum(depth[t][v] / gt[t][v], gt[t][v] / depth[t][v]) < 1.25))
+    return float(np.mean(abs_rel)), float(np.mean(d1))
+
+
+def test_sintel_preset_matches_depthcrafter_procedure():
+    import dataclasses
+
+    rng = np.random.default_rng(8)
+    gt = rng.uniform(0.5, 90.0, (3, 20, 24))
+    # a noisy disparity prediction; its fit sends some far pixels to negative disparity
+    disp = 2.0 / gt + 0.3 + rng.normal(0, 0.03, gt.shape)
+    disp = np.clip(disp, 0.05, None)
+    ref_abs_rel, ref_d1 = depthcrafter_style_reference(disp, gt, 70.0)
+    proto = dataclasses.replace(P.SINTEL_DEPTH, aggregate="frames")
+    m = proto.evaluate(disp, gt, pred_space="disparity")
+    assert m.abs_rel == pytest.approx(ref_abs_rel, rel=1e-6)
+    assert m.delta1 == pytest.approx(ref_d1, abs=1e-9)
+    assert ref_abs_rel > 0.01  # a non-trivial case

@@ -131,7 +131,14 @@ def _from_sums(sums: np.ndarray, n: int) -> DepthMetrics:
     )
 
 
-def _align(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, alignment: str, frame: int | None) -> np.ndarray:
+def _align(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    mask: np.ndarray,
+    alignment: str,
+    frame: int | None,
+    min_disparity: float | None = None,
+) -> np.ndarray:
     """Align ``pred`` to ``gt`` on ``mask`` (any matching shapes); returns float64 depth."""
     import torch
 
@@ -151,6 +158,7 @@ def _align(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, alignment: str, f
             torch.from_numpy(np.where(fit, gt, 1.0)),
             torch.from_numpy(fit),
             alignment,
+            **({"min_disparity": min_disparity} if alignment == "lsq_scale_shift_disparity" else {}),
         )
     except GeometryError as err:
         raise EvaluationError(f"depth alignment failed: {err.message}", frame=frame, field=err.field) from None
@@ -186,7 +194,9 @@ def depth_metrics(
         per: ``"sequence"`` fits one scale/shift to all valid pixels of all frames;
             ``"frame"`` fits each frame separately.
         clip: clip the aligned prediction: a number ``hi`` (clip to ``[MIN_PREDICTION, hi]``)
-            or a pair ``(lo, hi)`` with ``None`` for an open side (metres).
+            or a pair ``(lo, hi)`` with ``None`` for an open side (metres). In the disparity
+            mode the aligned disparity is also floored at ``1 / hi`` (so it never turns
+            negative; such pixels get depth ``hi``, as the DepthCrafter benchmark does).
         aggregate: ``"pixels"`` pools all valid pixels of the sequence (frames weighted by
             their valid-pixel count); ``"frames"`` averages per-frame metrics over frames that
             have valid pixels (the DepthCrafter benchmark's rule; RMSE is then a mean of
@@ -224,14 +234,6 @@ def depth_metrics(
     if not valid.any():
         raise EvaluationError("no valid ground-truth pixel (check min_depth/max_depth)", field="gt")
 
-    if per == "sequence":
-        aligned = _align(p, g, valid, alignment, None)
-    else:
-        aligned = np.full_like(p, np.nan)
-        for t in range(len(p)):
-            if valid[t].any():
-                aligned[t] = _align(p[t], g[t], valid[t], alignment, t)
-
     lo, hi = MIN_PREDICTION, None
     if clip is not None:
         if isinstance(clip, (tuple, list)):
@@ -239,6 +241,16 @@ def depth_metrics(
             hi = None if clip[1] is None else float(clip[1])
         else:
             hi = float(clip)
+    # In disparity mode, aligned disparities below 1/hi map to depth hi (the clip) directly.
+    min_disp = None if hi is None or hi <= 0 else 1.0 / hi
+    if per == "sequence":
+        aligned = _align(p, g, valid, alignment, None, min_disp)
+    else:
+        aligned = np.full_like(p, np.nan)
+        for t in range(len(p)):
+            if valid[t].any():
+                aligned[t] = _align(p[t], g[t], valid[t], alignment, t, min_disp)
+
     aligned = np.where(np.isfinite(aligned), aligned, lo)
     aligned = np.clip(aligned, lo, hi)
 
