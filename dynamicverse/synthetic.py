@@ -393,8 +393,8 @@ class _Texture:
     def noise2(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         fa, fb = np.floor(a), np.floor(b)
         sa, sb = self._fade(a - fa), self._fade(b - fb)
-        ia = fa.astype(np.int32) & 255
-        ib = fb.astype(np.int32) & 255
+        ia = fa.astype(np.intp) & 255
+        ib = fb.astype(np.intp) & 255
         ia1 = ((ia + 1) & 255) << 8
         ib1 = (ib + 1) & 255
         ia <<= 8
@@ -408,7 +408,7 @@ class _Texture:
     def noise3(self, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
         fl = [np.floor(x) for x in (a, b, c)]
         s = [self._fade(x - f) for x, f in zip((a, b, c), fl)]
-        i = [f.astype(np.int32) & 63 for f in fl]
+        i = [f.astype(np.intp) & 63 for f in fl]
         i1 = [(x + 1) & 63 for x in i]
         t = self.t3
 
@@ -427,7 +427,7 @@ class _Texture:
         a = a * np.float32(1.0 / cell)
         b = b * np.float32(1.0 / cell)
         fa, fb = np.floor(a), np.floor(b)
-        h = ((fa.astype(np.int32) & 255) << 8) + (fb.astype(np.int32) & 255)
+        h = ((fa.astype(np.intp) & 255) << 8) + (fb.astype(np.intp) & 255)
         jx, jy, rad, kind = (self.spot[j].take(h) for j in range(4))
         da = a - fa - (np.float32(0.3) + np.float32(0.4) * jx)
         db = b - fb - (np.float32(0.3) + np.float32(0.4) * jy)
@@ -451,8 +451,14 @@ class _Texture:
         for o in range(octaves):
             w = np.clip(np.float32(2) - np.float32(4) * f * footprint, 0, 1)
             off = np.float32(31.7 * o)
-            total += (amp * w) * (self.noise2(a * f + off, b * f - off) - np.float32(0.5))
-            amp *= np.float32(0.72)
+            live = np.flatnonzero(w)
+            if live.size == 0:
+                break  # finer octaves have even smaller weights
+            if live.size < 0.6 * w.size:  # evaluate only where the octave is not faded out
+                total[live] += (amp * w[live]) * (self.noise2(a[live] * f + off, b[live] * f - off) - np.float32(0.5))
+            else:
+                total += (amp * w) * (self.noise2(a * f + off, b * f - off) - np.float32(0.5))
+            amp *= np.float32(0.78)
             f *= np.float32(2.0)
         n = np.clip(np.float32(0.5) + np.float32(2.2) * (total - np.float32(0.5)), 0, 1)
         g = np.float32(0.6 * freq)
@@ -604,27 +610,29 @@ class SyntheticWorld:
             return None
         return v0, v1, u0, u1
 
-    def _rays(self, i: int, v0: int, v1: int, u0: int, u1: int):
+    def _rays(self, i: int, rows: np.ndarray, cols: np.ndarray):
         """World ray directions (un-normalised, camera-z component 1, so the ray parameter is
-        z-depth) of pixel centres in rows v0..v1, columns u0..u1; each (h, w) float64."""
+        z-depth) of the pixel centres at ``rows`` x ``cols``; each (h, w) float64."""
         K = self.K
-        x = ((np.arange(u0, u1 + 1, dtype=np.float64) - K[0, 2]) / K[0, 0])[None, :]
-        y = ((np.arange(v0, v1 + 1, dtype=np.float64) - K[1, 2]) / K[1, 1])[:, None]
+        x = ((cols.astype(np.float64) - K[0, 2]) / K[0, 0])[None, :]
+        y = ((rows.astype(np.float64) - K[1, 2]) / K[1, 1])[:, None]
         R = self.cam2world[i, :3, :3]
         return tuple(R[r, 0] * x + R[r, 1] * y + R[r, 2] for r in range(3))
 
-    def trace(self, i: int, rect=None):
-        """Cast the pixel rays of frame ``i`` (optionally only rectangle ``(v0, v1, u0, u1)``).
+    def trace(self, i: int, rect=None, step: int = 1):
+        """Cast the pixel rays of frame ``i``: all pixels, or those of rectangle
+        ``rect = (v0, v1, u0, u1)`` (inclusive), every ``step``-th row and column.
 
-        Every pixel's result depends only on the pixel, never on the rectangle, so a partial
-        trace agrees bit for bit with the full one.
+        Every pixel's result depends only on the pixel, never on the rectangle or step, so
+        a partial trace agrees bit for bit with the full one.
 
         Returns:
             ``(t, code, t_room, room_code, d)``: z-depth of the nearest hit (float64), its
             surface code (int16), the room-only hit and face, and the ray directions.
         """
         v0, v1, u0, u1 = rect if rect is not None else (0, self.height - 1, 0, self.width - 1)
-        d = self._rays(i, v0, v1, u0, u1)
+        rows, cols = np.arange(v0, v1 + 1, step), np.arange(u0, u1 + 1, step)
+        d = self._rays(i, rows, cols)
         o = self.cam2world[i, :3, 3]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t_room = None
@@ -645,11 +653,13 @@ class SyntheticWorld:
                 win = self._window(i, prim)
                 if win is None:
                     continue
-                a0, a1 = max(win[0], v0), min(win[1], v1)
-                b0, b1 = max(win[2], u0), min(win[3], u1)
+                # rows/columns of this trace inside the primitive's window
+                a0, a1 = -(-(win[0] - v0) // step), (win[1] - v0) // step
+                b0, b1 = -(-(win[2] - u0) // step), (win[3] - u0) // step
+                a0, a1, b0, b1 = max(a0, 0), min(a1, len(rows) - 1), max(b0, 0), min(b1, len(cols) - 1)
                 if a0 > a1 or b0 > b1:
                     continue
-                sl = (slice(a0 - v0, a1 - v0 + 1), slice(b0 - u0, b1 - u0 + 1))
+                sl = (slice(a0, a1 + 1), slice(b0, b1 + 1))
                 ds = [dj[sl] for dj in d]
                 th = self._intersect(prim, o, ds)
                 closer = th < t[sl]  # NaN (miss) compares False
@@ -719,7 +729,7 @@ class SyntheticWorld:
         dn = np.abs(np.where(axis == 0, d[0], np.where(axis == 1, d[1], d[2])))
         fp = (t_room * dd / (fx * np.maximum(dn, 1e-6))).astype(np.float32).ravel()
         flat_code = room_code.ravel().astype(np.int32)
-        n, cat = tex.pattern(a, b, fp, 1.2, octaves=5, spot_cell=0.6)
+        n, cat = tex.pattern(a, b, fp, 2.0, octaves=5, spot_cell=0.45)
         col = _colour(n, cat + 4 * flat_code, self._room_tables)
         col = col.reshape(H, W, 3)
 
@@ -785,7 +795,9 @@ class SyntheticWorld:
         Exact: for each frame and object, only the object's screen window (see
         :meth:`_window`) is traced, with all occluders, using the same per-pixel code as the
         full render (no shading), so the result equals ``instance_mask == id`` of the
-        rendered frames while costing a small fraction of a render.
+        rendered frames while costing a small fraction of a render. The window is first
+        traced on a sparse grid (every 4th row and column); only if no grid pixel shows the
+        object is the whole window traced.
         """
         out: dict[int, list[int]] = {obj.id: [] for obj in self.objects}
         for i in range(self.num_frames):
@@ -795,7 +807,9 @@ class SyntheticWorld:
                 win = self._window(i, prim)
                 if win is None:
                     continue
-                _, code, *_ = self.trace(i, win)
+                _, code, *_ = self.trace(i, win, step=4)
+                if not np.any(code == prim.code):
+                    _, code, *_ = self.trace(i, win)
                 if np.any(code == prim.code):
                     out[prim.code - OBJECT_CODE].append(i)
         return out

@@ -335,3 +335,14 @@ def test_large_frame_renders():
     frame = scene.frames[0]
     assert frame.rgb.shape == (480, 854, 3) and frame.depth.shape == (480, 854)
     assert frame.depth.min() > 0
+
+
+def test_partial_trace_agrees_with_full_trace():
+    world = build_world(seed=3, num_frames=4, height=H, width=W, num_objects=3)
+    for i in range(4):
+        t, code, *_ = world.trace(i)
+        for rect, step in (((5, 40, 7, 90), 1), ((0, H - 1, 0, W - 1), 4), ((3, 60, 11, 50), 3)):
+            tp, cp, *_ = world.trace(i, rect, step)
+            v0, v1, u0, u1 = rect
+            assert np.array_equal(tp, t[v0 : v1 + 1 : step, u0 : u1 + 1 : step])
+            assert np.array_equal(cp, code[v0 : v1 + 1 : step, u0 : u1 + 1 : step])
