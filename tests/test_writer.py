@@ -29,7 +29,7 @@ def test_round_trip_keeps_ground_truth(dataset_dir, synthetic_scenes):
             rel = np.abs(read.depth - original.depth) / original.depth
             assert rel.max() <= codecs.DEPTH_RELATIVE_ERROR_BOUND + 1e-7
             mse = np.mean((read.rgb.astype(float) - original.rgb) ** 2)
-            assert 10 * np.log10(255**2 / mse) > 30  # JPEG quality 95: PSNR above 30 dB
+            assert 10 * np.log10(255**2 / mse) > 33  # JPEG q95 4:4:4 on fine synthetic texture
             assert read.timestamp == original.timestamp
 
 

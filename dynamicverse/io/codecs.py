@@ -5,7 +5,7 @@ Member names and encodings (all lossless except ``rgb.jpg``):
 ========================  =================  ==============================================
 field                     member             encoding
 ========================  =================  ==============================================
-``rgb``                   ``rgb.jpg``/.png   JPEG (quality 95 by default) or PNG, RGB
+``rgb``                   ``rgb.jpg``/.png   JPEG (q95, 4:4:4) or PNG, RGB
 ``depth``                 ``depth.png``      16-bit PNG of log-depth (see below)
 ``depth_confidence``      ``conf.png``       16-bit PNG, value / 65535
 ``instance_mask``         ``mask.png``       16-bit PNG of object ids
@@ -98,7 +98,9 @@ def _expect(image: np.ndarray, dtype, ndim: int, field: str) -> np.ndarray:
 
 
 def encode_rgb_jpg(rgb: np.ndarray, quality: int = 95) -> bytes:
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    """(H, W, 3) uint8 RGB -> JPEG bytes without chroma subsampling (4:4:4: sharp colour edges)."""
+    params = [cv2.IMWRITE_JPEG_QUALITY, quality, cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), params)
     if not ok:  # pragma: no cover
         raise ShardError("JPEG encoding failed", field="rgb")
     return buf.tobytes()

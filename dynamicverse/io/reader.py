@@ -214,8 +214,8 @@ class SceneHandle(Sequence):
         wanted = self.info.modalities if modalities is None else tuple(m for m in modalities if m in self.info.modalities)
         size = (self.info.height, self.info.width)
         K, cam2world, timestamp = self.dataset.camera(row)
-        fields = {name: self.dataset.read_field(row, name, size) for name in wanted}
         rgb = self.dataset.read_field(row, "rgb", size)
+        fields = {name: self.dataset.read_field(row, name, size) for name in wanted}
         try:
             return Frame(index=index, timestamp=timestamp, rgb=rgb, K=K, cam2world=cam2world, **fields)
         except SchemaError as err:

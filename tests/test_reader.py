@@ -1,0 +1,78 @@
+"""open_dataset: catalog tables, filters, lazy frame access, local and over HTTP."""
+
+import numpy as np
+import pyarrow.compute as pc
+import pytest
+
+from conftest import toy_scene
+from dynamicverse import open_dataset, write_dataset
+from dynamicverse.schemas import Captions
+from http_server import serve
+
+
+@pytest.fixture(scope="module")
+def catalog_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("catalog")
+    scenes = [
+        toy_scene("park-dog", num_frames=6, captions=Captions(scene="A dog runs in a park"), quality=4.2, category="dog", source="davis"),
+        toy_scene("street-car", num_frames=3, captions=Captions(camera="The camera pans left"), quality=2.0, category="car", source="davis"),
+        toy_scene("room-cat", num_frames=8, category="cat", source="sintel"),
+    ]
+    write_dataset(scenes, out)
+    return out
+
+
+def test_catalog_tables(catalog_dir):
+    ds = open_dataset(catalog_dir)
+    assert len(ds) == 3 and ds.frames.num_rows == 17
+    assert ds.frames.column_names[:5] == ["scene_id", "frame_index", "timestamp", "shard", "key"]
+    assert ds.frames["key"][0].as_py() == "park-dog/000000"
+    assert ds.manifest["schema_version"] == "1.0.0" and ds.manifest["num_frames"] == 17
+
+
+@pytest.mark.parametrize(
+    "kwargs, expected",
+    [
+        ({"source": "davis"}, ["park-dog", "street-car"]),
+        ({"category": "cat"}, ["room-cat"]),
+        ({"min_frames": 6}, ["park-dog", "room-cat"]),
+        ({"min_quality": 3}, ["park-dog"]),
+        ({"text": "PARK"}, ["park-dog"]),
+        ({"text": "pans"}, ["street-car"]),
+        ({"text": "a car"}, ["street-car"]),  # object captions are searched too
+        ({"expression": pc.field("num_frames") < 4}, ["street-car"]),
+        ({"source": "davis", "min_frames": 4}, ["park-dog"]),
+        ({"category": "horse"}, []),
+    ],
+)
+def test_filters(catalog_dir, kwargs, expected):
+    view = open_dataset(catalog_dir).filter(**kwargs)
+    assert view.scene_ids == expected
+    assert sorted(set(view.frames["scene_id"].to_pylist())) == sorted(expected)
+
+
+def test_filtered_views_chain_and_keep_frame_access(catalog_dir):
+    view = open_dataset(catalog_dir).filter(source="davis").filter(min_frames=4)
+    frame = view.scene("park-dog").frame(5, modalities=["depth"])
+    assert frame.depth is not None and frame.instance_mask is None
+    with pytest.raises(KeyError, match="room-cat"):
+        view.scene("room-cat")
+
+
+def test_lazy_frame_access_matches_written_frames(catalog_dir):
+    handle = open_dataset(catalog_dir).scene("room-cat")
+    expected = list(toy_scene("room-cat", num_frames=8, category="cat", source="sintel").frames)
+    assert len(handle) == 8 and handle.info.objects[0].category == "cat"
+    for i in (7, 0, 3):
+        assert np.array_equal(handle[i].instance_mask, expected[i].instance_mask)
+    with pytest.raises(IndexError):
+        handle[8]
+
+
+def test_open_over_http_with_range_requests(catalog_dir):
+    with serve(catalog_dir) as url:
+        ds = open_dataset(url)
+        assert ds.scene_ids == open_dataset(catalog_dir).scene_ids
+        remote = ds.scene("street-car")[2]
+        local = open_dataset(catalog_dir).scene("street-car")[2]
+        assert np.array_equal(remote.rgb, local.rgb) and np.array_equal(remote.depth, local.depth)
