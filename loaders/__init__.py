@@ -5,11 +5,36 @@
 - :class:`ClipStream`: an ``IterableDataset`` streaming shards over DDP ranks and workers,
   with exact mid-epoch resumption.
 - :func:`collate`: batches items with different numbers of objects.
+- Geometry-consistent transforms (:mod:`dynamicverse.loaders.transforms`): resize, crops, flips.
 """
 
 from dynamicverse.loaders.collate import collate
 from dynamicverse.loaders.items import MODALITIES
 from dynamicverse.loaders.mapstyle import ClipDataset, FrameDataset, SceneDataset, SceneSource
 from dynamicverse.loaders.stream import ClipStream
+from dynamicverse.loaders.transforms import (
+    CenterCrop,
+    Compose,
+    Crop,
+    HorizontalFlip,
+    RandomCrop,
+    RandomHorizontalFlip,
+    Resize,
+)
 
-__all__ = ["MODALITIES", "ClipDataset", "ClipStream", "FrameDataset", "SceneDataset", "SceneSource", "collate"]
+__all__ = [
+    "MODALITIES",
+    "CenterCrop",
+    "ClipDataset",
+    "ClipStream",
+    "Compose",
+    "Crop",
+    "FrameDataset",
+    "HorizontalFlip",
+    "RandomCrop",
+    "RandomHorizontalFlip",
+    "Resize",
+    "SceneDataset",
+    "SceneSource",
+    "collate",
+]
