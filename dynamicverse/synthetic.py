@@ -382,25 +382,24 @@ class _Texture:
 
     def __init__(self, seed: int):
         rng = _rng(seed, _STREAM_TEXTURE)
-        self.t2 = rng.random(256 * 256, dtype=np.float32)
+        t2 = rng.random((256, 256), dtype=np.float32)
+        # quad[(i << 8) | j] = lattice values at (i, j), (i+1, j), (i, j+1), (i+1, j+1)
+        right = np.roll(t2, -1, axis=0)
+        self.quad = np.stack([t2, right, np.roll(t2, -1, axis=1), np.roll(right, -1, axis=1)], axis=-1).reshape(-1, 4).copy()
         self.t3 = rng.random(64 * 64 * 64, dtype=np.float32)
-        self.spot = rng.random((4, 256 * 256), dtype=np.float32)
+        self.spot = rng.random((256 * 256, 4), dtype=np.float32)  # per cell: jitter x, y, radius, kind
 
     @staticmethod
     def _fade(x: np.ndarray) -> np.ndarray:
         return x * x * (np.float32(3) - np.float32(2) * x)
 
     def noise2(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """2D value noise in [0, 1] (smoothstep-interpolated lattice values, period 256)."""
         fa, fb = np.floor(a), np.floor(b)
         sa, sb = self._fade(a - fa), self._fade(b - fb)
-        ia = fa.astype(np.intp) & 255
-        ib = fb.astype(np.intp) & 255
-        ia1 = ((ia + 1) & 255) << 8
-        ib1 = (ib + 1) & 255
-        ia <<= 8
-        t = self.t2
-        v00, v10 = t.take(ia + ib), t.take(ia1 + ib)
-        v01, v11 = t.take(ia + ib1), t.take(ia1 + ib1)
+        cell = ((fa.astype(np.intp) & 255) << 8) | (fb.astype(np.intp) & 255)
+        v = self.quad.take(cell, axis=0)  # the cell's four corner values in one gather
+        v00, v10, v01, v11 = v[:, 0], v[:, 1], v[:, 2], v[:, 3]
         top = v00 + sa * (v10 - v00)
         bot = v01 + sa * (v11 - v01)
         return top + sb * (bot - top)
@@ -428,7 +427,8 @@ class _Texture:
         b = b * np.float32(1.0 / cell)
         fa, fb = np.floor(a), np.floor(b)
         h = ((fa.astype(np.intp) & 255) << 8) + (fb.astype(np.intp) & 255)
-        jx, jy, rad, kind = (self.spot[j].take(h) for j in range(4))
+        params = self.spot.take(h, axis=0)
+        jx, jy, rad, kind = params[:, 0], params[:, 1], params[:, 2], params[:, 3]
         da = a - fa - (np.float32(0.3) + np.float32(0.4) * jx)
         db = b - fb - (np.float32(0.3) + np.float32(0.4) * jy)
         r = np.float32(0.12) + np.float32(0.16) * rad
@@ -772,10 +772,15 @@ class SyntheticWorld:
                 normal = (unit / prim.half) @ prim.R.T
                 normal /= np.linalg.norm(normal, axis=1, keepdims=True)
                 q = (unit * 2.5 + obj.tex_offset).astype(np.float32)
+                # pixel footprint in lattice cells of the first octave (for fading fine octaves)
+                ndotd = np.abs(normal[:, 0] * dm[0] + normal[:, 1] * dm[1] + normal[:, 2] * dm[2])
+                fpm = tm * (dm[0] ** 2 + dm[1] ** 2 + dm[2] ** 2) / (fx * np.maximum(ndotd, 1e-6))
+                cells = (fpm * 2.5 / prim.half.min()).astype(np.float32)
                 total = np.full(m.size, 0.5, dtype=np.float32)
                 amp, f = np.float32(0.5), np.float32(1.0)
                 for oc in range(3):
-                    total += amp * (tex.noise3(q[:, 0] * f, q[:, 1] * f, q[:, 2] * f) - np.float32(0.5))
+                    w = np.clip(np.float32(2) - np.float32(4) * f * cells, 0, 1)
+                    total += (amp * w) * (tex.noise3(q[:, 0] * f, q[:, 1] * f, q[:, 2] * f) - np.float32(0.5))
                     amp *= np.float32(0.6)
                     f *= np.float32(2.0)
                 n = np.clip(np.float32(0.5) + np.float32(2.4) * (total - np.float32(0.5)), 0, 1)
@@ -813,6 +818,49 @@ class SyntheticWorld:
                 if np.any(code == prim.code):
                     out[prim.code - OBJECT_CODE].append(i)
         return out
+
+    def object_poses(self, j: int) -> np.ndarray:
+        """(T, 4, 4) object-to-world transforms of the ``j``-th moving object (0-based): the
+        box frame (rotation and centre). For the blob, local points additionally scale with
+        ``sizes[j, i] / 2`` (its semi-axes) from frame to frame."""
+        out = np.zeros((self.num_frames, 4, 4))
+        out[:, :3, :3] = self._rotations[j]
+        out[:, :3, 3] = self.centers[j]
+        out[:, 3, 3] = 1.0
+        return out
+
+    def correspondences(self, i: int, j: int) -> dict[str, np.ndarray]:
+        """Where the surface point seen at each pixel of frame ``i`` is at frame ``j``.
+
+        Static surfaces keep their world point; points on a rigid object move with its pose;
+        points on the blob keep their normalised ellipsoid coordinates. No occlusion test is
+        made: compare ``depth`` with frame ``j``'s depth map for that.
+
+        Returns:
+            ``points`` (H, W, 3) world points at time ``j``, ``uv`` (H, W, 2) their pixel
+            coordinates in frame ``j`` (column, row; sub-pixel), ``depth`` (H, W) their
+            z-depth in frame ``j`` (<= 0: behind the camera), ``surface`` (H, W) surface codes.
+        """
+        i, j = self._check_index(i), self._check_index(j)
+        t, code, _, _, d = self.trace(i)
+        o = self.cam2world[i, :3, 3]
+        pts = np.stack([o[k] + t * d[k] for k in range(3)], axis=-1)
+        for n, obj in enumerate(self.objects):
+            sel = code == OBJECT_CODE + obj.id
+            if not sel.any():
+                continue
+            local = (pts[sel] - self.centers[n, i]) @ self._rotations[n, i]
+            if not obj.rigid:
+                local = local / self.sizes[n, i] * self.sizes[n, j]
+            pts[sel] = local @ self._rotations[n, j].T + self.centers[n, j]
+        T = self.cam2world[j]
+        cam = (pts - T[:3, 3]) @ T[:3, :3]
+        z = cam[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.stack(
+                [self.K[0, 0] * cam[..., 0] / z + self.K[0, 2], self.K[1, 1] * cam[..., 1] / z + self.K[1, 2]], axis=-1
+            )
+        return {"points": pts, "uv": uv, "depth": z, "surface": code}
 
     def boxes(self, j: int) -> Boxes3D:
         """Exact oriented boxes of the ``j``-th moving object (0-based) for all frames."""

@@ -320,14 +320,20 @@ def test_camera_motion_types():
 
 def test_texture_is_trackable():
     cv2 = pytest.importorskip("cv2")
-    scene = make_scene(seed=0, num_frames=2, height=256, width=448)
-    f0, f1 = scene.frames[0], scene.frames[1]
+    scene = make_scene(seed=0, num_frames=4, height=256, width=448)
+    world = scene.frames.world
+    f0, f3 = scene.frames[0], scene.frames[3]
     g0 = cv2.cvtColor(f0.rgb, cv2.COLOR_RGB2GRAY)
-    g1 = cv2.cvtColor(f1.rgb, cv2.COLOR_RGB2GRAY)
+    g3 = cv2.cvtColor(f3.rgb, cv2.COLOR_RGB2GRAY)
     corners = cv2.goodFeaturesToTrack(g0, maxCorners=2000, qualityLevel=0.01, minDistance=5)
     assert corners is not None and len(corners) >= 300
-    tracked, status, _ = cv2.calcOpticalFlowPyrLK(g0, g1, corners, None, winSize=(21, 21), maxLevel=3)
+    tracked, status, _ = cv2.calcOpticalFlowPyrLK(g0, g3, corners, None, winSize=(21, 21), maxLevel=3)
     assert status.mean() > 0.8
+    # Lucas-Kanade agrees with the ground-truth motion of the surface points.
+    px = np.rint(corners[:, 0]).astype(int)
+    truth = world.correspondences(0, 3)["uv"][px[:, 1], px[:, 0]]
+    err = np.linalg.norm(tracked[:, 0] - truth, axis=1)[status[:, 0] == 1]
+    assert np.median(err) < 0.5 and np.mean(err < 1.0) > 0.7
 
 
 def test_large_frame_renders():
@@ -346,3 +352,25 @@ def test_partial_trace_agrees_with_full_trace():
             v0, v1, u0, u1 = rect
             assert np.array_equal(tp, t[v0 : v1 + 1 : step, u0 : u1 + 1 : step])
             assert np.array_equal(cp, code[v0 : v1 + 1 : step, u0 : u1 + 1 : step])
+
+
+def test_correspondences_follow_objects():
+    world = build_world(seed=7, num_frames=12, height=H, width=W, num_objects=3)
+    i, j = 2, 6
+    corr = world.correspondences(i, j)
+    target = world.render(j, rgb=False)
+    uv = np.rint(corr["uv"]).astype(int)
+    for k in (1, 2, 3):
+        sel = corr["surface"] == OBJECT_CODE + k
+        if not sel.any():
+            continue
+        u, v, z = uv[sel][:, 0], uv[sel][:, 1], corr["depth"][sel]
+        inside = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        u, v, z = u[inside], v[inside], z[inside]
+        unoccluded = np.abs(target["depth"][v, u] - z) < 0.02 * z
+        # where the point is not hidden, it lands on the same object
+        assert unoccluded.sum() > 10
+        assert np.mean(target["instance_mask"][v, u][unoccluded] == k) > 0.9
+    poses = world.object_poses(0)
+    assert np.allclose(poses[:, :3, 3], world.centers[0])
+    assert np.allclose(poses[:, :3, :3], np.stack([_quat_to_R(q) for q in world.quaternions[0]]))
