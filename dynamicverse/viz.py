@@ -38,7 +38,6 @@ __all__ = [
     "scene_to_trimesh",
     "select_frames",
     "sheet_layout",
-    "write_atomic",
 ]
 
 #: Contact-sheet columns, left to right (the camera-path panel follows them).
@@ -97,26 +96,6 @@ def select_frames(num_frames: int, count: int | None) -> list[int]:
         return [0]
     picks = np.round(np.linspace(0, num_frames - 1, count)).astype(int)
     return sorted(set(picks.tolist()))
-
-
-def write_atomic(path: str | os.PathLike, data: bytes) -> str:
-    """Write ``data`` to ``path`` through a temporary file and a rename; returns the path.
-
-    Missing parent folders are created; the temporary file is removed if writing fails.
-    """
-    from dynamicverse.io.atomic import tmp_name, write_bytes_atomic
-
-    path = os.fspath(path)
-    parent = os.path.dirname(os.path.abspath(path))
-    os.makedirs(parent, exist_ok=True)
-    try:
-        write_bytes_atomic(path, data)
-    except BaseException:
-        tmp = tmp_name(path)
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
 
 
 # -- colours ---------------------------------------------------------------------------------

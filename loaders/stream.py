@@ -65,6 +65,17 @@ def _dataset_root(urls: "str | os.PathLike | Iterable[str]") -> tuple[str, list[
     return roots.pop(), [u.rsplit("/", 1)[-1] for u in urls]
 
 
+def _shard_runs(clips: list[tuple[str, str, int]]) -> list[list[tuple[str, str, int]]]:
+    """Split ``(shard, scene_id, start)`` clips into runs of consecutive clips of one shard."""
+    runs: list[list] = []
+    for clip in clips:
+        if runs and runs[-1][0][0] == clip[0]:
+            runs[-1].append(clip)
+        else:
+            runs.append([clip])
+    return runs
+
+
 class ClipStream(torch.utils.data.IterableDataset):
     """An ``IterableDataset`` of clips streamed from shards (local paths or http(s) URLs).
 
@@ -161,13 +172,7 @@ class ClipStream(torch.utils.data.IterableDataset):
         if not self.shuffle:
             return part
         rng = np.random.default_rng([self.seed, self.epoch, self.rank, worker])
-        runs: list[list] = []
-        for clip in part:
-            if runs and runs[-1][0][0] == clip[0]:
-                runs[-1].append(clip)
-            else:
-                runs.append([clip])
-        return [run[i] for run in runs for i in rng.permutation(len(run))]
+        return [run[i] for run in _shard_runs(part) for i in rng.permutation(len(run))]
 
     # -- iteration ----------------------------------------------------------------------
 
@@ -188,14 +193,7 @@ class ClipStream(torch.utils.data.IterableDataset):
     def __iter__(self) -> Iterator[dict]:
         info = torch.utils.data.get_worker_info()
         worker, num_workers = (0, 1) if info is None else (info.id, info.num_workers)
-        clips = self.worker_clips(worker, num_workers)[self._consumed:]
-        shard_runs: list[list] = []
-        for clip in clips:
-            if shard_runs and shard_runs[-1][0][0] == clip[0]:
-                shard_runs[-1].append(clip)
-            else:
-                shard_runs.append([clip])
-        for run in shard_runs:
+        for run in _shard_runs(self.worker_clips(worker, num_workers)[self._consumed:]):
             members = self._read_shard(run[0][0], run)
             for _, scene_id, start in run:
                 frames = start + self.frame_step * np.arange(self.clip_len)

@@ -15,6 +15,17 @@ import sys
 COMMANDS = ["info", "validate", "preview", "export", "eval", "demo"]
 
 
+def positive_int(text: str) -> int:
+    """``argparse`` type for counts: an int >= 1, else a usage error."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     from dynamicverse import __version__
 

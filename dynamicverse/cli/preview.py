@@ -2,17 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+from dynamicverse.cli import positive_int
 
 
 def add_parser(subparsers) -> None:
@@ -27,7 +17,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("path", help="dataset directory or URL")
     parser.add_argument("scene", help="scene id")
     parser.add_argument("-o", "--output", required=True, help="PNG file to write (written atomically)")
-    parser.add_argument("--frames", type=_positive_int, default=4, metavar="N", help="number of evenly spaced frames (default 4)")
+    parser.add_argument("--frames", type=positive_int, default=4, metavar="N", help="number of evenly spaced frames (default 4)")
     parser.set_defaults(run=run)
 
 
@@ -35,12 +25,13 @@ def run(args) -> int:
     import cv2
 
     from dynamicverse.errors import DynamicVerseError
-    from dynamicverse.viz import contact_sheet, open_scene, write_atomic
+    from dynamicverse.io.atomic import write_bytes_atomic
+    from dynamicverse.viz import contact_sheet, open_scene
 
     scene = open_scene(args.path, args.scene)
     sheet = contact_sheet(scene, args.frames)
     ok, encoded = cv2.imencode(".png", sheet[..., ::-1])
     if not ok:  # pragma: no cover - OpenCV always encodes uint8 RGB
         raise DynamicVerseError("OpenCV could not encode the contact sheet as PNG", file=args.output)
-    print(write_atomic(args.output, encoded.tobytes()))
+    print(write_bytes_atomic(args.output, encoded.tobytes()))
     return 0

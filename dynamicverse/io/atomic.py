@@ -20,12 +20,23 @@ def publish(tmp_path: str, path: str) -> None:
     os.replace(tmp_path, path)
 
 
-def write_bytes_atomic(path: str, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and an atomic rename."""
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> str:
+    """Write ``data`` to ``path`` via a temporary file and an atomic rename; returns the path.
+
+    Missing parent folders are created; the temporary file is removed if writing fails.
+    """
+    path = os.fspath(path)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = tmp_name(path)
-    with open(tmp, "wb") as f:
-        f.write(data)
-    publish(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        publish(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
 
 
 def write_parquet_atomic(table, path: str) -> None:
