@@ -153,3 +153,12 @@ def _object_from_row(row: dict) -> SceneObject:
     return SceneObject(
         id=row["id"], category=row["category"], frames=list(row["frames"]), caption=row["caption"], dynamic=row["dynamic"], boxes=boxes
     )
+
+
+def dump_arrow_schemas() -> str:
+    """Both catalog schemas as text, one ``name: type`` line per column (``docs/arrow_schemas.txt``)."""
+
+    def lines(schema: pa.Schema) -> str:
+        return "\n".join(f"{f.name}: {f.type}" for f in schema)
+
+    return f"# scenes.parquet\n{lines(SCENES_SCHEMA)}\n\n# frames.parquet\n{lines(FRAMES_SCHEMA)}\n"

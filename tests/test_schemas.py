@@ -163,3 +163,10 @@ def test_json_schema_is_valid_documents_every_field_and_matches_docs():
             assert prop["description"], f"{name}.{field} has no docstring"
     docs = pathlib.Path(__file__).parents[1] / "docs" / "schema.json"
     assert json.loads(docs.read_text()) == json.loads(dump_json_schema()), "regenerate docs/schema.json"
+
+
+def test_arrow_schema_export_matches_docs():
+    from dynamicverse.schemas.arrow import dump_arrow_schemas
+
+    docs = pathlib.Path(__file__).parents[1] / "docs" / "arrow_schemas.txt"
+    assert docs.read_text() == dump_arrow_schemas(), "regenerate docs/arrow_schemas.txt"

@@ -111,9 +111,23 @@ def encode_rgb_png(rgb: np.ndarray) -> bytes:
 
 
 def decode_rgb(data: bytes) -> np.ndarray:
-    """JPEG or PNG bytes -> (H, W, 3) uint8 RGB."""
-    bgr = _expect(_decode_image(data, cv2.IMREAD_COLOR, "rgb"), np.uint8, 3, "rgb")
-    return bgr[..., ::-1]
+    """JPEG or PNG bytes -> (H, W, 3) uint8 RGB.
+
+    Decoded with Pillow, whose libjpeg-turbo build decodes JPEG faster than OpenCV's here
+    (``benchmarks/loader_throughput.py``) and which refuses truncated images instead of
+    returning them partly grey.
+    """
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            if image.mode != "RGB":
+                raise ShardError(f"expected an RGB image, got mode {image.mode}", field="rgb")
+            return np.asarray(image)
+    except (UnidentifiedImageError, OSError, SyntaxError) as err:
+        raise ShardError(f"member does not decode as an image ({len(data)} bytes): {err}", field="rgb") from None
 
 
 def encode_depth(depth: np.ndarray) -> tuple[bytes, int]:
