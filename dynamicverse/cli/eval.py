@@ -10,6 +10,8 @@ Inputs (see ``docs/evaluation.md``):
   ``.cam`` files. When both files are TUM, poses are associated by timestamp.
 * intrinsics: ``.npy`` / ``.npz`` / ``.txt`` with (T, 3, 3) / (3, 3) matrices, rows of 9
   (flattened K), 4 (fx fy cx cy) or 2 (fx fy) numbers; or a folder of Sintel ``.cam`` files.
+* any of them: a dynamicverse dataset (a folder with ``manifest.json``); ``--scene`` picks the
+  scene when it holds several. Depth, poses (with timestamps) and intrinsics come from it.
 
 Prints a table and optionally writes ``--json`` with the keys that apply among ``ate``,
 ``rpe_trans``, ``rpe_rot``, ``abs_rel``, ``delta1``, ``afe``, ``rfe``; ``--plot`` (pose) draws
@@ -36,8 +38,9 @@ def add_parser(subparsers) -> None:
     tasks = parser.add_subparsers(dest="task", required=True, metavar="TASK")
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--pred", required=True, help="prediction file or folder")
-        p.add_argument("--gt", required=True, help="ground-truth file or folder")
+        p.add_argument("--pred", required=True, help="prediction file or folder, or a dynamicverse dataset")
+        p.add_argument("--gt", required=True, help="ground-truth file or folder, or a dynamicverse dataset")
+        p.add_argument("--scene", help="scene id, for inputs that are dynamicverse datasets of several scenes")
         p.add_argument("--json", metavar="OUT.json", help="write the metrics as JSON")
         p.set_defaults(run=run)
 
@@ -96,11 +99,34 @@ def _table(title: str, header: list[str], row: list[str]) -> str:
 # ----------------------------------------------------------------------------- depth
 
 
-def _load_depth(path: str, png_scale: float, field: str):
+def _dataset_scene(path: str, scene_id: str | None, field: str):
+    """The scene's :class:`~dynamicverse.io.reader.SceneHandle` when ``path`` is a dynamicverse
+    dataset (a folder with ``manifest.json``), else ``None``."""
+    from dynamicverse.errors import EvaluationError
+    from dynamicverse.io.reader import open_dataset
+
+    if not (Path(path) / "manifest.json").is_file():
+        return None
+    ds = open_dataset(path)
+    if scene_id is None:
+        if len(ds) != 1:
+            raise EvaluationError(f"dataset holds {len(ds)} scenes; pick one with --scene", file=str(path), field=field)
+        scene_id = ds.scene_ids[0]
+    if scene_id not in ds.scene_ids:
+        raise EvaluationError(f"no scene {scene_id!r} in the dataset", file=str(path), field=field)
+    return ds.scene(scene_id)
+
+
+def _load_depth(path: str, png_scale: float, field: str, scene_id: str | None = None):
     import numpy as np
 
     from dynamicverse.errors import EvaluationError, FormatError
 
+    scene = _dataset_scene(path, scene_id, field)
+    if scene is not None:
+        if "depth" not in scene.info.modalities:
+            raise EvaluationError("the dataset's scene has no depth", file=str(path), scene=scene.info.id, field=field)
+        return np.stack([scene.frame(i, ["depth"]).depth for i in range(len(scene))])
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such file or folder")
@@ -182,8 +208,8 @@ def _run_depth(args) -> dict:
         overrides["clip"] = (protocol.clip[0], args.max_depth)
     protocol = dataclasses.replace(protocol, **overrides)
     scale = args.png_scale or PNG_SCALES.get(args.protocol, 1000.0)
-    pred = _load_depth(args.pred, scale, "pred")
-    gt = _load_depth(args.gt, scale, "gt")
+    pred = _load_depth(args.pred, scale, "pred", args.scene)
+    gt = _load_depth(args.gt, scale, "gt", args.scene)
     if pred.shape[1:] != gt.shape[1:]:
         print(f"note: resizing prediction {pred.shape[1:]} to ground truth {gt.shape[1:]}", file=sys.stderr)
         pred = _resize_video(pred, gt.shape[1:])
@@ -211,14 +237,18 @@ def _run_depth(args) -> dict:
 # ----------------------------------------------------------------------------- pose
 
 
-def _load_poses(path: str):
-    """``(cam2world (N, 4, 4), timestamps (N,) or None)`` from a TUM/KITTI file or a .cam folder."""
+def _load_poses(path: str, field: str, scene_id: str | None = None):
+    """``(cam2world (N, 4, 4), timestamps (N,) or None)`` from a TUM/KITTI file, a .cam folder or a dataset."""
     from dynamicverse.errors import FormatError
     from dynamicverse.io.formats._common import read_text_rows
     from dynamicverse.io.formats.kitti import read_kitti_poses
     from dynamicverse.io.formats.sintel import read_sintel_sequence_cameras
     from dynamicverse.io.formats.tum import read_tum_trajectory
 
+    scene = _dataset_scene(path, scene_id, field)
+    if scene is not None:
+        _, cam2world, timestamps = scene.cameras()
+        return cam2world, timestamps
     p = Path(path)
     if p.is_dir():
         return read_sintel_sequence_cameras(p)[1], None
@@ -241,8 +271,8 @@ def _run_pose(args) -> dict:
     protocol = get_protocol(args.protocol, "pose")
     overrides = {k: v for k, v in (("align", args.align), ("rpe_delta", args.delta)) if v is not None}
     protocol = dataclasses.replace(protocol, **overrides)
-    est, te = _load_poses(args.pred)
-    ref, tr = _load_poses(args.gt)
+    est, te = _load_poses(args.pred, "pred", args.scene)
+    ref, tr = _load_poses(args.gt, "gt", args.scene)
     if te is None or tr is None:
         te = tr = None
     ev = protocol.evaluate(est, ref, est_timestamps=te, ref_timestamps=tr)
@@ -295,12 +325,15 @@ def _plot_trajectories(path: str, ev, ref) -> None:
 # ----------------------------------------------------------------------------- intrinsics
 
 
-def _load_intrinsics(path: str):
+def _load_intrinsics(path: str, field: str, scene_id: str | None = None):
     import numpy as np
 
     from dynamicverse.errors import FormatError
     from dynamicverse.io.formats.sintel import read_sintel_sequence_cameras
 
+    scene = _dataset_scene(path, scene_id, field)
+    if scene is not None:
+        return scene.cameras()[0]
     p = Path(path)
     if p.is_dir():
         return read_sintel_sequence_cameras(p)[0]
@@ -336,6 +369,6 @@ def _load_intrinsics(path: str):
 def _run_intrinsics(args) -> dict:
     from dynamicverse.eval.intrinsics import focal_errors
 
-    r = focal_errors(_load_intrinsics(args.pred), _load_intrinsics(args.gt))
+    r = focal_errors(_load_intrinsics(args.pred, "pred", args.scene), _load_intrinsics(args.gt, "gt", args.scene))
     print(_table("Intrinsics (focal length)", ["AFE [px]", "RFE %", "frames"], [f"{r.afe:.2f}", f"{100 * r.rfe:.2f}", str(r.num_frames)]))
     return {"afe": r.afe, "rfe": r.rfe}

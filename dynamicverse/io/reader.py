@@ -206,6 +206,10 @@ class SceneHandle(Sequence):
     def __getitem__(self, index: int) -> Frame:  # type: ignore[override]
         return self.frame(index)
 
+    def cameras(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(K (T,3,3), cam2world (T,4,4), timestamp (T,))`` float64 of all frames, from the catalog."""
+        return self.dataset.camera(np.asarray(self._rows))
+
     def frame(self, index: int, modalities: Sequence[str] | None = None) -> Frame:
         """Frame ``index`` with the requested optional fields (default: all the scene has)."""
         if not 0 <= index < len(self._rows):
