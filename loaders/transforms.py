@@ -41,6 +41,7 @@ import torch
 import torch.nn.functional as F
 
 from dynamicverse.errors import GeometryError
+from dynamicverse.geometry.rotations import quaternion_multiply_wxyz
 from dynamicverse.geometry.transforms import invert_rigid
 
 __all__ = [
@@ -129,21 +130,6 @@ def _check_positive_int(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
         raise GeometryError(f"{name} must be a positive int, got {value!r}")
     return value
-
-
-def _quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Hamilton product of wxyz quaternions, broadcasting (so that R(a b) = R(a) R(b))."""
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        dim=-1,
-    )
 
 
 def _random_int(high_inclusive: int, generator: torch.Generator | None) -> int:
@@ -476,7 +462,7 @@ class HorizontalFlip:
             n = C0[:3, 0]
             q_n = torch.cat([n.new_zeros(1), n])
             q_x = n.new_tensor([0.0, 1.0, 0.0, 0.0])
-            quat = _quat_mul(_quat_mul(q_n, B64[..., 6:10]), q_x)
+            quat = quaternion_multiply_wxyz(quaternion_multiply_wxyz(q_n, B64[..., 6:10]), q_x)
             out["boxes3d"] = torch.cat([centre, B64[..., 3:6], quat], dim=-1).to(B.dtype)
         return out
 

@@ -13,6 +13,7 @@ from dynamicverse.errors import GeometryError
 from dynamicverse.geometry.lie import so3_exp
 from dynamicverse.geometry.rotations import (
     matrix_to_quaternion_wxyz,
+    quaternion_multiply_wxyz,
     quaternion_wxyz_to_matrix,
     standardize_quaternion_wxyz,
 )
@@ -99,6 +100,61 @@ def test_canonical_sign_at_w_zero_is_unique():
         a = matrix_to_quaternion_wxyz(quaternion_wxyz_to_matrix(row))
         b = matrix_to_quaternion_wxyz(quaternion_wxyz_to_matrix(-row))
         torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_quaternion_multiply_matches_scipy_and_matrix_product(dtype):
+    ra = _test_rotations()
+    rb = Rotation.random(len(ra), random_state=3)
+    a = _xyzw_to_wxyz(ra.as_quat()).to(dtype)
+    b = _xyzw_to_wxyz(rb.as_quat()).to(dtype)
+    ab = quaternion_multiply_wxyz(a, b)
+    assert ab.dtype == dtype and ab.shape == (len(ra), 4)
+    # scipy's ra * rb is "rb, then ra", as the Hamilton product a b.
+    ref = _xyzw_to_wxyz((ra * rb).as_quat())
+    dist = torch.minimum((ab.double() - ref).abs().amax(-1), (ab.double() + ref).abs().amax(-1))
+    assert float(dist.max()) < TOL[dtype] * 5
+    torch.testing.assert_close(
+        quaternion_wxyz_to_matrix(ab),
+        quaternion_wxyz_to_matrix(a) @ quaternion_wxyz_to_matrix(b),
+        atol=TOL[dtype] * 5,
+        rtol=0,
+    )
+    torch.testing.assert_close(ab.norm(dim=-1), torch.ones(len(ra), dtype=dtype), atol=TOL[dtype] * 5, rtol=0)
+
+
+def test_quaternion_multiply_identity_conjugate_and_broadcasting():
+    g = torch.Generator().manual_seed(4)
+    q = torch.randn(2, 5, 4, dtype=torch.float64, generator=g)
+    q = q / q.norm(dim=-1, keepdim=True)
+    one = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+    assert torch.equal(quaternion_multiply_wxyz(one, q), q)
+    assert torch.equal(quaternion_multiply_wxyz(q, one), q)
+    conj = q * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=torch.float64)
+    torch.testing.assert_close(quaternion_multiply_wxyz(q, conj), one.expand(2, 5, 4), atol=1e-15, rtol=0)
+    # (5, 4) x (2, 1, 4) broadcasts to (2, 5, 4); the product is associative.
+    p = quaternion_multiply_wxyz(q[0], q[:, :1])
+    assert p.shape == (2, 5, 4)
+    torch.testing.assert_close(p[1, 3], quaternion_multiply_wxyz(q[0, 3], q[1, 0]), atol=0, rtol=0)
+    a, b, c = q[0], q[1], q[0].flip(0)
+    torch.testing.assert_close(
+        quaternion_multiply_wxyz(quaternion_multiply_wxyz(a, b), c),
+        quaternion_multiply_wxyz(a, quaternion_multiply_wxyz(b, c)),
+        atol=1e-15,
+        rtol=0,
+    )
+    # 90 deg about z, twice: 180 deg about z.
+    h = math.sqrt(0.5)
+    qz = torch.tensor([h, 0.0, 0.0, h], dtype=torch.float64)
+    torch.testing.assert_close(
+        quaternion_multiply_wxyz(qz, qz), torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64), atol=1e-15, rtol=0
+    )
+    with pytest.raises(GeometryError) as e:
+        quaternion_multiply_wxyz(torch.zeros(3), one)
+    assert e.value.field == "a"
+    with pytest.raises(GeometryError) as e:
+        quaternion_multiply_wxyz(one, torch.zeros(2, 3))
+    assert e.value.field == "b"
 
 
 def test_batch_shapes_and_errors():

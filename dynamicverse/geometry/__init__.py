@@ -35,6 +35,7 @@ from dynamicverse.geometry.lie import (
 )
 from dynamicverse.geometry.rotations import (
     matrix_to_quaternion_wxyz,
+    quaternion_multiply_wxyz,
     quaternion_wxyz_to_matrix,
     standardize_quaternion_wxyz,
 )
@@ -77,6 +78,7 @@ __all__ = [
     "so3_vee",
     # rotations
     "matrix_to_quaternion_wxyz",
+    "quaternion_multiply_wxyz",
     "quaternion_wxyz_to_matrix",
     "standardize_quaternion_wxyz",
 ]

@@ -14,7 +14,12 @@ import torch
 from dynamicverse.errors import GeometryError
 from dynamicverse.geometry.checks import check_shape
 
-__all__ = ["matrix_to_quaternion_wxyz", "quaternion_wxyz_to_matrix", "standardize_quaternion_wxyz"]
+__all__ = [
+    "matrix_to_quaternion_wxyz",
+    "quaternion_multiply_wxyz",
+    "quaternion_wxyz_to_matrix",
+    "standardize_quaternion_wxyz",
+]
 
 
 def quaternion_wxyz_to_matrix(q: torch.Tensor) -> torch.Tensor:
@@ -52,6 +57,43 @@ def quaternion_wxyz_to_matrix(q: torch.Tensor) -> torch.Tensor:
         s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y),
     ]  # fmt: skip
     return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def quaternion_multiply_wxyz(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product ``a b`` of quaternions ``(w, x, y, z)``: the rotation ``b`` then ``a``.
+
+    ``R(a b) = R(a) @ R(b)`` (:func:`quaternion_wxyz_to_matrix`); for unit inputs the product
+    is a unit quaternion (up to rounding), not sign-standardised. Formula::
+
+        (a b).w = aw bw - ax bx - ay by - az bz
+        (a b).x = aw bx + ax bw + ay bz - az by
+        (a b).y = aw by - ax bz + ay bw + az bx
+        (a b).z = aw bz + ax by - ay bx + az bw
+
+    Args:
+        a: (..., 4) quaternions, scalar first.
+        b: (..., 4) quaternions, scalar first; the batch dimensions of ``a`` and ``b`` broadcast.
+
+    Returns:
+        (..., 4) products, scalar first, in the promoted dtype of ``a`` and ``b``.
+
+    >>> q = torch.tensor([0.0, 0.0, 0.0, 1.0])  # 180 deg about z
+    >>> quaternion_multiply_wxyz(q, q).tolist()  # 360 deg: -identity, the same rotation as identity
+    [-1.0, 0.0, 0.0, 0.0]
+    """
+    check_shape(a, ["...", 4], "a")
+    check_shape(b, ["...", 4], "b")
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        dim=-1,
+    )
 
 
 def standardize_quaternion_wxyz(q: torch.Tensor) -> torch.Tensor:
