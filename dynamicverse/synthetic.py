@@ -79,49 +79,14 @@ def _rng(seed: int, stream: int) -> np.random.Generator:
 
 
 # --------------------------------------------------------------------------------------
-# Small rotation helpers (float64 numpy)
+# Small rotation helpers (float64 numpy; quaternion algebra is dynamicverse.geometry.rotations')
 # --------------------------------------------------------------------------------------
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of wxyz quaternions (broadcasting over leading dims)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
 
 
 def _quat_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """(..., 4) wxyz quaternions rotating by ``angle`` (...) about the unit ``axis`` (3,)."""
     half = 0.5 * np.asarray(angle, dtype=np.float64)
     return np.concatenate([np.cos(half)[..., None], np.sin(half)[..., None] * axis], axis=-1)
-
-
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices of (..., 4) wxyz quaternions (normalised first)."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
-
-
-def _canonical_quat(q: np.ndarray) -> np.ndarray:
-    """Unit quaternions with ``w >= 0``."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
 
 
 def _look_rotation(forward: np.ndarray, roll: np.ndarray) -> np.ndarray:
@@ -295,7 +260,16 @@ class _MovingObject:
         return np.stack([rho * np.cos(ang), y, rho * np.sin(ang)], axis=-1)
 
     def quaternion(self, t: np.ndarray) -> np.ndarray:
-        return _canonical_quat(_quat_mul(_quat_axis_angle(self.spin_axis, self.spin_speed * t), self.q0))
+        """(T, 4) float64 unit wxyz quaternions (object-to-world rotation, ``w >= 0``) at
+        times ``t`` (T,) seconds: the initial orientation ``q0``, then the spin about ``spin_axis``."""
+        import torch
+
+        from dynamicverse.geometry.rotations import quaternion_multiply_wxyz, standardize_quaternion_wxyz
+
+        spin = _quat_axis_angle(self.spin_axis, self.spin_speed * t)
+        q = quaternion_multiply_wxyz(torch.from_numpy(spin), torch.from_numpy(self.q0)).numpy()
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        return standardize_quaternion_wxyz(torch.from_numpy(q)).numpy()
 
     def half_size(self, t: np.ndarray) -> np.ndarray:
         """(T, 3) half extents of the object's box (the ellipsoid's current semi-axes)."""
@@ -561,7 +535,12 @@ class SyntheticWorld:
             self.centers[j] = obj.center(self.times)
             self.quaternions[j] = obj.quaternion(self.times)
             self.sizes[j] = 2.0 * obj.half_size(self.times)
-        self._rotations = _quat_to_matrix(self.quaternions) if n else np.zeros((0, self.num_frames, 3, 3))
+        import torch
+
+        from dynamicverse.geometry.rotations import quaternion_wxyz_to_matrix
+
+        # (num_objects, T, 3, 3) object-to-world rotations of the box frames.
+        self._rotations = quaternion_wxyz_to_matrix(torch.from_numpy(self.quaternions)).numpy()
         self._room_palettes = [_random_palette(_rng(seed, 100 + f)) for f in range(6)]
         self._room_tables = _palette_tables(self._room_palettes, _lambert(_ROOM_FACE_NORMALS))
 
