@@ -75,8 +75,7 @@ def opencv_to_opengl_cam2world(T: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., 4, 4) camera-to-world poses, OpenGL camera axes (x right, y up, z backward).
     """
-    check_shape(T, ["...", 4, 4], "T")
-    return T @ _diag4([1.0, -1.0, -1.0], T)
+    return opengl_to_opencv_cam2world(T)  # the axis flip is its own inverse
 
 
 # --------------------------------------------------------------------------- world2cam
@@ -93,8 +92,7 @@ def world2cam_to_cam2world(T: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., 4, 4) camera-to-world transforms.
     """
-    check_shape(T, ["...", 4, 4], "T")
-    return invert_rigid(T)
+    return invert_rigid(T)  # checks the (..., 4, 4) shape as "T"
 
 
 def cam2world_to_world2cam(T: torch.Tensor) -> torch.Tensor:
@@ -106,8 +104,7 @@ def cam2world_to_world2cam(T: torch.Tensor) -> torch.Tensor:
     Returns:
         (..., 4, 4) world-to-camera transforms.
     """
-    check_shape(T, ["...", 4, 4], "T")
-    return invert_rigid(T)
+    return invert_rigid(T)  # checks the (..., 4, 4) shape as "T"
 
 
 # --------------------------------------------------------------------------- PyTorch3D
@@ -236,6 +233,11 @@ def opencv_to_pytorch3d(
 # --------------------------------------------------------------------------- normalised intrinsics
 
 
+def _check_height_width(height: int, width: int) -> None:
+    if not (height > 0 and width > 0):
+        raise GeometryError(f"height and width must be positive, got {height}x{width}", field="image_size")
+
+
 def normalized_intrinsics_to_pixels(K_norm: torch.Tensor, height: int, width: int) -> torch.Tensor:
     """Intrinsics in image-size units to pixel intrinsics (our integer pixel-centre convention).
 
@@ -261,8 +263,7 @@ def normalized_intrinsics_to_pixels(K_norm: torch.Tensor, height: int, width: in
     [[640.0, 0.0, 319.5], [0.0, 720.0, 239.5], [0.0, 0.0, 1.0]]
     """
     check_shape(K_norm, ["...", 3, 3], "K_norm")
-    if not (height > 0 and width > 0):
-        raise GeometryError(f"height and width must be positive, got {height}x{width}", field="image_size")
+    _check_height_width(height, width)
     K = K_norm.clone()
     K[..., 0, :] = K_norm[..., 0, :] * width
     K[..., 1, :] = K_norm[..., 1, :] * height
@@ -283,8 +284,7 @@ def pixel_intrinsics_to_normalized(K: torch.Tensor, height: int, width: int) -> 
         (..., 3, 3) intrinsics in image-size units.
     """
     check_shape(K, ["...", 3, 3], "K")
-    if not (height > 0 and width > 0):
-        raise GeometryError(f"height and width must be positive, got {height}x{width}", field="image_size")
+    _check_height_width(height, width)
     out = K.clone()
     out[..., 0, 2] = K[..., 0, 2] + 0.5 * K[..., 2, 2]
     out[..., 1, 2] = K[..., 1, 2] + 0.5 * K[..., 2, 2]
