@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from dynamicverse.errors import FormatError
 from dynamicverse.io.formats import bonn, kitti, sevenscenes, sintel, tartanair, tum
+from dynamicverse.io.formats._common import read_depth_png, write_depth_png
 
 TAG = 202021.25
 
@@ -142,6 +143,28 @@ def test_sintel_sequence_cameras(tmp_path):
     Ks, Ts = sintel.read_sintel_sequence_cameras(tmp_path)
     assert Ks.shape == (3, 3, 3)
     np.testing.assert_allclose(Ts, poses, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- 16-bit depth PNGs
+
+
+def test_depth_png_scale_invalid_marker_and_clipping(tmp_path):
+    raw = np.array([[0, 1000, 2500], [65535, 1, 30000]], dtype=np.uint16)
+    p = tmp_path / "d.png"
+    assert cv2.imwrite(str(p), raw)
+    depth = read_depth_png(p, 1000.0)
+    assert depth.dtype == np.float32 and depth.shape == (2, 3)
+    np.testing.assert_array_equal(depth, raw.astype(np.float32) / np.float32(1000.0))
+    marked = read_depth_png(p, 1000.0, invalid=65535)
+    assert marked[1, 0] == 0 and np.array_equal(np.delete(marked.ravel(), 3), np.delete(depth.ravel(), 3))
+    # Writing: 0 / negative / non-finite -> 0, beyond 65535 / scale -> 65535, else round(d * scale).
+    d = np.array([[0.0, -1.0, np.nan], [np.inf, 70.0, 2.5004]])
+    write_depth_png(tmp_path / "w.png", d, 1000.0)
+    out = cv2.imread(str(tmp_path / "w.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(out, np.array([[0, 0, 0], [0, 65535, 2500]], dtype=np.uint16))
+    bad = tmp_path / "8bit.png"
+    cv2.imwrite(str(bad), np.zeros((2, 2), np.uint8))
+    assert_format_error(lambda path: read_depth_png(path, 1000.0), bad, "uint16")
 
 
 # ----------------------------------------------------------------------------- KITTI

@@ -1,4 +1,4 @@
-"""Shared helpers of the native-format readers: binary headers, 16-bit PNGs, text tables.
+"""Shared helpers of the native-format readers: binary headers, 16-bit (depth) PNGs, text tables.
 
 Every problem with a file's content raises :class:`~dynamicverse.errors.FormatError`
 naming the file; a missing file raises the usual :class:`FileNotFoundError`.
@@ -67,6 +67,39 @@ def write_png(path: PathLike, image: np.ndarray) -> None:
         )
     if not cv2.imwrite(str(path), image):
         raise FormatError("could not write PNG", file=str(path))
+
+
+def read_depth_png(path: PathLike, scale: float, *, invalid: int | None = None) -> np.ndarray:
+    """Read a uint16 depth PNG storing ``round(depth_m * scale)`` (0 = no measurement).
+
+    Args:
+        path: the PNG file.
+        scale: stored value per metre (e.g. 256 for KITTI, 5000 for TUM, 1000 for 7-Scenes).
+        invalid: a further stored value that marks a pixel without depth (e.g. 65535), or ``None``.
+
+    Returns:
+        (H, W) float32 z-depth in metres (``value / scale``), 0 where there is no measurement.
+
+    Raises:
+        FormatError: not a single-channel 16-bit PNG (``field="depth"``).
+    """
+    raw = read_png(path, dtype=np.uint16, field="depth")
+    depth = (raw.astype(np.float32) / np.float32(scale)).astype(np.float32)
+    if invalid is not None:
+        depth[raw == invalid] = 0.0
+    return depth
+
+
+def write_depth_png(path: PathLike, depth: np.ndarray, scale: float) -> None:
+    """Write (H, W) z-depth in metres as a uint16 PNG of ``round(depth * scale)``.
+
+    Non-finite and non-positive depths are stored as 0 (invalid); depths beyond
+    ``65535 / scale`` metres are clipped to 65535.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(depth) & (depth > 0)
+    raw = np.where(valid, np.round(np.clip(np.nan_to_num(depth), 0, 65535 / scale) * scale), 0)
+    write_png(path, raw.astype(np.uint16))
 
 
 def read_text_rows(

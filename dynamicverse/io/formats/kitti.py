@@ -12,7 +12,14 @@ from __future__ import annotations
 import numpy as np
 
 from dynamicverse.errors import FormatError
-from dynamicverse.io.formats._common import PathLike, parse_floats, read_png, read_text_rows, rigid_from_rows, write_png
+from dynamicverse.io.formats._common import (
+    PathLike,
+    parse_floats,
+    read_depth_png,
+    read_text_rows,
+    rigid_from_rows,
+    write_depth_png,
+)
 
 #: PNG value per metre of KITTI depth maps.
 KITTI_DEPTH_SCALE = 256.0
@@ -27,16 +34,12 @@ def read_kitti_depth(path: PathLike) -> np.ndarray:
     Raises:
         FormatError: not a single-channel 16-bit PNG.
     """
-    raw = read_png(path, dtype=np.uint16, field="depth")
-    return (raw.astype(np.float32) / np.float32(KITTI_DEPTH_SCALE)).astype(np.float32)
+    return read_depth_png(path, KITTI_DEPTH_SCALE)
 
 
 def write_kitti_depth(path: PathLike, depth: np.ndarray) -> None:
     """Write (H, W) depth in metres as a KITTI uint16 PNG (rounded to 1/256 m, 0 = invalid, max 255.99 m)."""
-    depth = np.asarray(depth, dtype=np.float64)
-    valid = np.isfinite(depth) & (depth > 0)
-    raw = np.where(valid, np.round(np.clip(np.nan_to_num(depth), 0, 65535 / KITTI_DEPTH_SCALE) * KITTI_DEPTH_SCALE), 0)
-    write_png(path, raw.astype(np.uint16))
+    write_depth_png(path, depth, KITTI_DEPTH_SCALE)
 
 
 def read_kitti_poses(path: PathLike) -> np.ndarray:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamicverse.errors import FormatError
-from dynamicverse.io.formats._common import PathLike, check_rigid, parse_floats, read_png, read_text_rows
+from dynamicverse.io.formats._common import PathLike, check_rigid, parse_floats, read_depth_png, read_text_rows
 
 #: PNG value per metre of 7-Scenes depth maps.
 SEVENSCENES_DEPTH_SCALE = 1000.0
@@ -28,10 +28,7 @@ _FRAME = re.compile(r"^frame-(\d+)\.pose\.txt$")
 
 def read_7scenes_depth(path: PathLike) -> np.ndarray:
     """Read a ``frame-XXXXXX.depth.png``: (H, W) float32 metres, 0 where invalid (stored 0 or 65535)."""
-    raw = read_png(path, dtype=np.uint16, field="depth")
-    depth = raw.astype(np.float32) / np.float32(SEVENSCENES_DEPTH_SCALE)
-    depth[raw == SEVENSCENES_INVALID_DEPTH] = 0.0
-    return depth
+    return read_depth_png(path, SEVENSCENES_DEPTH_SCALE, invalid=SEVENSCENES_INVALID_DEPTH)
 
 
 def read_7scenes_pose(path: PathLike) -> np.ndarray:

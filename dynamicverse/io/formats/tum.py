@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamicverse.errors import FormatError
-from dynamicverse.io.formats._common import PathLike, parse_floats, read_png, read_text_rows
+from dynamicverse.io.formats._common import PathLike, parse_floats, read_depth_png, read_text_rows, write_depth_png
 
 #: PNG value per metre of TUM RGB-D (and Bonn) depth maps.
 TUM_DEPTH_SCALE = 5000.0
@@ -167,18 +167,12 @@ def associate_timestamps(
 
 def read_tum_depth(path: PathLike) -> np.ndarray:
     """Read a TUM/Bonn depth PNG: (H, W) float32 metres (``value / 5000``), 0 = invalid."""
-    raw = read_png(path, dtype=np.uint16, field="depth")
-    return (raw.astype(np.float32) / np.float32(TUM_DEPTH_SCALE)).astype(np.float32)
+    return read_depth_png(path, TUM_DEPTH_SCALE)
 
 
 def write_tum_depth(path: PathLike, depth: np.ndarray) -> None:
     """Write (H, W) depth in metres as a TUM uint16 PNG (``round(d * 5000)``, 0 = invalid)."""
-    from dynamicverse.io.formats._common import write_png
-
-    depth = np.asarray(depth, dtype=np.float64)
-    valid = np.isfinite(depth) & (depth > 0)
-    raw = np.where(valid, np.round(np.clip(np.nan_to_num(depth), 0, 65535 / TUM_DEPTH_SCALE) * TUM_DEPTH_SCALE), 0)
-    write_png(path, raw.astype(np.uint16))
+    write_depth_png(path, depth, TUM_DEPTH_SCALE)
 
 
 @dataclass(frozen=True)
