@@ -24,18 +24,21 @@ from typing import Any
 import numpy as np
 
 from dynamicverse.errors import EvaluationError
+from dynamicverse.eval._common import as_video, to_numpy
 
 #: Aligned predictions are floored at this depth (metres) before the metrics.
 MIN_PREDICTION = 1e-6
 
-ALIGNMENTS = (
-    "none",
-    "median",
-    "lsq_scale",
-    "lsq_scale_shift",
-    "lsq_scale_shift_disparity",
-    "l1_scale_shift",
-)
+
+def __getattr__(name: str) -> Any:
+    """``ALIGNMENTS``: the accepted ``alignment`` modes, i.e.
+    :data:`dynamicverse.geometry.alignment.DEPTH_ALIGNMENT_MODES` (looked up on first use,
+    since that module loads torch)."""
+    if name == "ALIGNMENTS":
+        from dynamicverse.geometry.alignment import DEPTH_ALIGNMENT_MODES
+
+        return DEPTH_ALIGNMENT_MODES
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -65,20 +68,6 @@ class DepthMetrics:
     def as_dict(self) -> dict[str, Any]:
         """The fields as a ``{name: value}`` dict (JSON-ready)."""
         return asdict(self)
-
-
-def _to_numpy(x: Any, name: str) -> np.ndarray:
-    try:
-        import torch
-
-        if isinstance(x, torch.Tensor):
-            x = x.detach().cpu().numpy()
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
-    arr = np.asarray(x, dtype=np.float64)
-    if arr.ndim not in (2, 3):
-        raise EvaluationError(f"expected an (H, W) or (T, H, W) array, got shape {arr.shape}", field=name)
-    return arr if arr.ndim == 3 else arr[None]
 
 
 def valid_depth_mask(gt: np.ndarray, *, min_depth: float = 0.0, max_depth: float | None = None) -> np.ndarray:
@@ -187,7 +176,8 @@ def depth_metrics(
             (1/depth up to scale/shift) and is turned into depth as ``1 / pred`` where
             ``pred > 0`` (else unusable).
         gt: ground-truth z-depth of the same shape, metres; 0 or non-finite = invalid.
-        alignment: one of :data:`ALIGNMENTS` (see :func:`~dynamicverse.geometry.alignment.align_depth`);
+        alignment: one of :data:`~dynamicverse.geometry.alignment.DEPTH_ALIGNMENT_MODES` (see
+            :func:`~dynamicverse.geometry.alignment.align_depth`; also ``ALIGNMENTS`` here);
             ``"lsq_scale_shift_disparity"`` fits ``1/g ~ s / p + b`` by least squares.
         max_depth: if given, only pixels with ``gt < max_depth`` are valid (metres).
         min_depth: only pixels with ``gt > min_depth`` are valid (metres).
@@ -212,16 +202,20 @@ def depth_metrics(
     Raises:
         EvaluationError: shape mismatch, unknown option, no valid pixel, or a failed fit.
     """
-    if alignment not in ALIGNMENTS:
-        raise EvaluationError(f"unknown alignment {alignment!r}; expected one of {ALIGNMENTS}", field="alignment")
+    from dynamicverse.geometry.alignment import DEPTH_ALIGNMENT_MODES
+
+    if alignment not in DEPTH_ALIGNMENT_MODES:
+        raise EvaluationError(
+            f"unknown alignment {alignment!r}; expected one of {DEPTH_ALIGNMENT_MODES}", field="alignment"
+        )
     if per not in ("frame", "sequence"):
         raise EvaluationError(f"per must be 'frame' or 'sequence', got {per!r}", field="per")
     if aggregate not in ("pixels", "frames"):
         raise EvaluationError(f"aggregate must be 'pixels' or 'frames', got {aggregate!r}", field="aggregate")
     if pred_space not in ("depth", "disparity"):
         raise EvaluationError(f"pred_space must be 'depth' or 'disparity', got {pred_space!r}", field="pred_space")
-    p = _to_numpy(pred, "pred")
-    g = _to_numpy(gt, "gt")
+    p = as_video(pred, "pred")
+    g = as_video(gt, "gt")
     if p.shape != g.shape:
         raise EvaluationError(f"pred and gt shapes differ: {p.shape} vs {g.shape}", field="pred")
     if pred_space == "disparity":
@@ -229,7 +223,7 @@ def depth_metrics(
             p = np.where(np.isfinite(p) & (p > 0), 1.0 / p, np.nan)
     valid = valid_depth_mask(g, min_depth=min_depth, max_depth=max_depth)
     if mask is not None:
-        extra = np.asarray(mask.detach().cpu().numpy() if hasattr(mask, "detach") else mask, dtype=bool)
+        extra = to_numpy(mask, dtype=bool)
         valid &= extra.reshape(valid.shape)
     if not valid.any():
         raise EvaluationError("no valid ground-truth pixel (check min_depth/max_depth)", field="gt")

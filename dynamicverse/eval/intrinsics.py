@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from dynamicverse.errors import EvaluationError
+from dynamicverse.eval._common import to_numpy
 
 
 @dataclass(frozen=True)
@@ -40,14 +41,7 @@ class FocalErrors:
 
 def _focals(x: Any, name: str) -> np.ndarray:
     """(T, 2) ``[fx, fy]`` from (3, 3) / (T, 3, 3) intrinsics or (2,) / (T, 2) focal lengths."""
-    try:
-        import torch
-
-        if isinstance(x, torch.Tensor):
-            x = x.detach().cpu().numpy()
-    except ImportError:  # pragma: no cover
-        pass
-    a = np.asarray(x, dtype=np.float64)
+    a = to_numpy(x)
     if a.shape[-2:] == (3, 3) and a.ndim in (2, 3):
         f = np.stack([a[..., 0, 0], a[..., 1, 1]], axis=-1).reshape(-1, 2)
     elif a.ndim in (1, 2) and a.shape[-1] == 2:

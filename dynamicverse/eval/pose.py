@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from dynamicverse.errors import EvaluationError
+from dynamicverse.eval._common import to_numpy
 
 ALIGNS = ("sim3", "se3", "none")
 
@@ -114,14 +115,7 @@ def as_poses(x: Any, name: str) -> np.ndarray:
     Raises:
         EvaluationError: wrong shape or non-finite values.
     """
-    try:
-        import torch
-
-        if isinstance(x, torch.Tensor):
-            x = x.detach().cpu().numpy()
-    except ImportError:  # pragma: no cover
-        pass
-    T = np.asarray(x, dtype=np.float64)
+    T = to_numpy(x)
     if T.ndim != 3 or T.shape[1:] != (4, 4):
         raise EvaluationError(f"expected (N, 4, 4) cam2world poses, got shape {T.shape}", field=name)
     if not np.isfinite(T).all():

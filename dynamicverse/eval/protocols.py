@@ -14,12 +14,13 @@ sequences and predictions made only for the evaluated frames work.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from dynamicverse.errors import EvaluationError
+from dynamicverse.eval._common import as_video
 from dynamicverse.eval.depth import DepthMetrics, depth_metrics, mean_depth_metrics
 from dynamicverse.eval.pose import ATEResult, RPEResult, as_poses, ate, rpe
 
@@ -110,8 +111,8 @@ class DepthProtocol:
         Raises:
             EvaluationError: after frame selection, ``pred`` and ``gt`` differ in length or shape.
         """
-        p = _as_video(pred, "pred")
-        g = _as_video(gt, "gt")
+        p = as_video(pred, "pred", dtype=None)
+        g = as_video(gt, "gt", dtype=None)
         p = _select(p, self.frames.resolve(len(p)))
         g = _select(g, self.frames.resolve(len(g)))
         if len(p) != len(g):
@@ -130,17 +131,6 @@ class DepthProtocol:
             aggregate=self.aggregate,
             pred_space=pred_space,
         )
-
-
-def _as_video(x: Any, name: str) -> Any:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    a = np.asarray(x)
-    if a.ndim == 2:
-        a = a[None]
-    if a.ndim != 3:
-        raise EvaluationError(f"expected a (T, H, W) video, got shape {a.shape}", field=name)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -295,44 +285,52 @@ BONN_SEQUENCES = (
 _DEPTHCRAFTER = "DepthCrafter benchmark (github.com/Tencent/DepthCrafter, benchmark/eval/eval.py, eval.sh, csv/)"
 _MONST3R = "MonST3R (github.com/Junyi42/monst3r, dust3r/utils/vo_eval.py, datasets_preprocess/)"
 
-SINTEL_DEPTH = DepthProtocol(
-    name="sintel",
-    dataset="MPI-Sintel (training, final pass)",
-    sequences=SINTEL_TRAINING_SEQUENCES,
-    frames=FrameSelection(),
-    alignment="lsq_scale_shift_disparity",
-    per="sequence",
-    min_depth=0.0,
-    max_depth=70.0,
-    clip=(1e-3, 70.0),
-    source=f"{_DEPTHCRAFTER}: meta_sintel.csv (23 sequences), --dataset_max_depth 70",
+
+def _depthcrafter_preset(
+    name: str, dataset: str, sequences: tuple[str, ...], frames: FrameSelection, max_depth: float, source: str
+) -> DepthProtocol:
+    """A preset of the DepthCrafter benchmark: one least-squares scale and shift in disparity
+    per sequence, valid ground truth ``0 < d < max_depth`` and aligned predictions clipped to
+    ``[1e-3, max_depth]`` metres (its ``--dataset_max_depth``). ``source`` follows the citation."""
+    return DepthProtocol(
+        name=name,
+        dataset=dataset,
+        sequences=sequences,
+        frames=frames,
+        alignment="lsq_scale_shift_disparity",
+        per="sequence",
+        min_depth=0.0,
+        max_depth=max_depth,
+        clip=(1e-3, max_depth),
+        source=f"{_DEPTHCRAFTER}: {source}",
+    )
+
+
+SINTEL_DEPTH = _depthcrafter_preset(
+    "sintel",
+    "MPI-Sintel (training, final pass)",
+    SINTEL_TRAINING_SEQUENCES,
+    FrameSelection(),
+    70.0,
+    "meta_sintel.csv (23 sequences), --dataset_max_depth 70",
 )
 
-KITTI_DEPTH = DepthProtocol(
-    name="kitti",
-    dataset="KITTI depth (val split, image_02)",
-    sequences=KITTI_VAL_DRIVES,
-    frames=FrameSelection(0, 110),
-    alignment="lsq_scale_shift_disparity",
-    per="sequence",
-    min_depth=0.0,
-    max_depth=80.0,
-    clip=(1e-3, 80.0),
-    source=f"{_DEPTHCRAFTER}: meta_kitti_val.csv (13 drives), dataset_extract_kitti.py (first 110 frames), "
-    "--dataset_max_depth 80",
+KITTI_DEPTH = _depthcrafter_preset(
+    "kitti",
+    "KITTI depth (val split, image_02)",
+    KITTI_VAL_DRIVES,
+    FrameSelection(0, 110),
+    80.0,
+    "meta_kitti_val.csv (13 drives), dataset_extract_kitti.py (first 110 frames), --dataset_max_depth 80",
 )
 
-BONN_DEPTH = DepthProtocol(
-    name="bonn",
-    dataset="Bonn RGB-D Dynamic",
-    sequences=BONN_SEQUENCES,
-    frames=FrameSelection(30, 140),
-    alignment="lsq_scale_shift_disparity",
-    per="sequence",
-    min_depth=0.0,
-    max_depth=10.0,
-    clip=(1e-3, 10.0),
-    source=f"{_DEPTHCRAFTER}: meta_bonn.csv, dataset_extract_bonn.py (frames 30-140), --dataset_max_depth 10; "
+BONN_DEPTH = _depthcrafter_preset(
+    "bonn",
+    "Bonn RGB-D Dynamic",
+    BONN_SEQUENCES,
+    FrameSelection(30, 140),
+    10.0,
+    "meta_bonn.csv, dataset_extract_bonn.py (frames 30-140), --dataset_max_depth 10; "
     f"same frames in {_MONST3R} prepare_bonn.py",
 )
 
@@ -360,15 +358,13 @@ TUM_POSE = PoseProtocol(
     "then [::3][:90]), vo_eval.py (Sim(3), delta 1)",
 )
 
-BONN_POSE = PoseProtocol(
+# The TUM preset's pose settings on the frames of the Bonn depth preset.
+BONN_POSE = replace(
+    TUM_POSE,
     name="bonn",
     dataset="Bonn RGB-D Dynamic",
     sequences=BONN_SEQUENCES,
-    frames=FrameSelection(30, 140),
-    align="sim3",
-    rpe_delta=1,
-    rpe_all_pairs=True,
-    max_time_difference=0.02,
+    frames=BONN_DEPTH.frames,
     source="frames 30-140 as the Bonn video-depth protocol (" + _DEPTHCRAFTER + "); pose settings as the "
     "TUM preset (Sim(3), RPE delta 1, timestamp association 0.02 s)",
 )
@@ -434,6 +430,31 @@ def _sequence_order(protocol: DepthProtocol | PoseProtocol, preds: Mapping, gts:
     return present, missing
 
 
+def _evaluate_sequences(
+    protocol: DepthProtocol | PoseProtocol,
+    preds: Mapping,
+    gts: Mapping,
+    strict: bool,
+    evaluate: Callable[[str], Any],
+) -> tuple[dict[str, Any], tuple[str, ...]]:
+    """``({sequence: evaluate(sequence)}, missing)`` over the sequences of
+    :func:`_sequence_order`; an error of one sequence is raised with that sequence as context.
+
+    Raises:
+        EvaluationError: ``strict`` and a preset sequence is missing, or a sequence fails.
+    """
+    present, missing = _sequence_order(protocol, preds, gts)
+    if strict and missing:
+        raise EvaluationError(f"missing sequences: {', '.join(missing)}")
+    per = {}
+    for s in present:
+        try:
+            per[s] = evaluate(s)
+        except EvaluationError as err:
+            raise err.with_context(scene=s)
+    return per, missing
+
+
 def evaluate_depth_benchmark(
     protocol: DepthProtocol,
     preds: Mapping[str, Any],
@@ -449,15 +470,9 @@ def evaluate_depth_benchmark(
         gts: ``{sequence: (T, H, W) ground-truth depth}`` (metres).
         strict: raise if a preset sequence is missing instead of skipping it.
     """
-    present, missing = _sequence_order(protocol, preds, gts)
-    if strict and missing:
-        raise EvaluationError(f"missing sequences: {', '.join(missing)}")
-    per = {}
-    for s in present:
-        try:
-            per[s] = protocol.evaluate(preds[s], gts[s], pred_space=pred_space)
-        except EvaluationError as err:
-            raise err.with_context(scene=s)
+    per, missing = _evaluate_sequences(
+        protocol, preds, gts, strict, lambda s: protocol.evaluate(preds[s], gts[s], pred_space=pred_space)
+    )
     return BenchmarkResult(protocol.name, per, mean_depth_metrics(list(per.values())), missing)
 
 
@@ -477,16 +492,11 @@ def evaluate_pose_benchmark(
         timestamps: optional ``{sequence: (est_timestamps, ref_timestamps)}``.
         strict: raise if a preset sequence is missing instead of skipping it.
     """
-    present, missing = _sequence_order(protocol, ests, refs)
-    if strict and missing:
-        raise EvaluationError(f"missing sequences: {', '.join(missing)}")
-    per = {}
-    for s in present:
+    def evaluate(s: str) -> PoseEvaluation:
         te, tr = (timestamps or {}).get(s, (None, None))
-        try:
-            per[s] = protocol.evaluate(ests[s], refs[s], est_timestamps=te, ref_timestamps=tr)
-        except EvaluationError as err:
-            raise err.with_context(scene=s)
+        return protocol.evaluate(ests[s], refs[s], est_timestamps=te, ref_timestamps=tr)
+
+    per, missing = _evaluate_sequences(protocol, ests, refs, strict, evaluate)
     keys = ("ate", "rpe_trans", "rpe_rot")
     mean = {k: float(np.mean([r.as_dict()[k] for r in per.values()])) for k in keys}
     return BenchmarkResult(protocol.name, per, mean, missing)
