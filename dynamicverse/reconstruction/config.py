@@ -11,16 +11,41 @@ from dataclasses import dataclass, field
 
 @dataclass
 class MaskingConfig:
-    """Stage 1: semantic masks united with epipolar (motion) masks; track labelling."""
+    """Stage 1: semantic masks united with epipolar (motion) masks; track labelling.
+
+    See ``dynamicverse.reconstruction.masking`` and docs/reconstruction.md ("Stage 1").
+    """
 
     frame_gap: int = 2
-    """Flow between frames t and t + frame_gap gives the correspondences for the fundamental matrix."""
+    """Smallest gap, frames: flow from frame t to t + gap (t - gap at the end of the video) gives
+    the correspondences for the fundamental matrix. The gap doubles while the median flow
+    stays below ``target_flow_px``, up to ``max_frame_gap``."""
+    max_frame_gap: int = 8
+    """Largest gap tried, frames (``frame_gap`` doubled until reaching it)."""
+    target_flow_px: float = 6.0
+    """Median flow magnitude at which the gap stops growing, pixels."""
     sample_step: int = 4
     """Flow correspondences are taken every ``sample_step`` pixels for the RANSAC fit."""
     ransac_threshold_px: float = 0.5
-    """RANSAC inlier threshold on the Sampson distance, pixels."""
-    sampson_threshold_px: float = 1.5
+    """RANSAC inlier threshold, pixels (F: distance to the epipolar line; H: transfer error)."""
+    max_homography_ratio: float = 0.8
+    """F is degenerate (no parallax: static or rotating camera) when a homography has at least
+    this many inliers relative to F, both at ``ransac_threshold_px``; ratio, 0..1+."""
+    min_parallax_px: float = 0.4
+    """F is also degenerate when the 75th percentile of the homography transfer error over the
+    F inliers (the parallax the homography cannot explain) is below this, pixels."""
+    sampson_threshold_px: float = 1.0
     """Pixels whose Sampson distance exceeds this are motion-dynamic, pixels."""
+    sampson_low_threshold_px: float | None = 0.5
+    """Hysteresis: regions above this Sampson distance that touch a pixel above
+    ``sampson_threshold_px`` are dynamic too, pixels (None: plain threshold)."""
+    homography_threshold_px: float = 1.5
+    """Fallback for degenerate F: pixels whose flow misses the homography by more than this
+    are motion-dynamic, pixels."""
+    homography_low_threshold_px: float | None = None
+    """Hysteresis low threshold of the fallback, pixels (None: plain threshold)."""
+    open_px: int = 1
+    """Radius of the square structuring element of the morphological opening, pixels (0: none)."""
     min_region_px: int = 64
     """Connected dynamic regions smaller than this are dropped (noise), pixels."""
     use_semantic: bool = True
