@@ -1,0 +1,120 @@
+"""Stage 2: coarse camera initialisation (paper eq. 2).
+
+Static tracks are lifted to 3D with the depth prior at frame t and reprojected into every
+other frame t' of a sliding window (all ordered pairs within ``window`` frames); poses and
+the shared focal lengths minimise that reprojection error plus the camera smoothness prior.
+The solve starts from poses chained by PnP between consecutive frames.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import cv2
+import numpy as np
+
+from dynamicverse.reconstruction import cameras
+from dynamicverse.reconstruction.config import CameraInitConfig
+from dynamicverse.reconstruction.solver import Problem, solve, to_camera, to_world
+from dynamicverse.reconstruction.state import STATIC, ReconstructionState
+from dynamicverse.reconstruction.tracks_util import sample_nearest
+
+#: Fewest shared tracks between consecutive frames for a PnP step.
+MIN_PNP_POINTS = 8
+#: At most this many pair residuals per solve (random subsample beyond it, seeded).
+MAX_PAIR_RESIDUALS = 40_000
+
+
+def _static_tracks(state: ReconstructionState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """uv (N,T,2), visibility with valid depth (N,T), depth at the track (N,T) of static tracks."""
+    keep = np.ones(len(state.tracks), bool) if state.track_labels is None else state.track_labels == STATIC
+    uv = state.tracks.uv[keep].astype(np.float64)
+    vis = state.tracks.visible[keep]
+    N, T = vis.shape
+    depth = np.zeros((N, T))
+    for t in range(T):
+        rows = np.flatnonzero(vis[:, t])
+        depth[rows, t] = sample_nearest(state.depth_prior, uv[rows, t], np.full(len(rows), t))
+    return uv, vis, depth
+
+
+def chain_pnp(uv, vis, depth, K, warn) -> np.ndarray:
+    """(T, 4, 4) cam2world from PnP between consecutive frames (first camera = world)."""
+    T = vis.shape[1]
+    R, t = np.eye(3), np.zeros(3)
+    w2c = [(R, t)]
+    for i in range(1, T):
+        both = np.flatnonzero(vis[:, i - 1] & vis[:, i] & (depth[:, i - 1] > 0))
+        rel_R, rel_t = np.eye(3), np.zeros(3)
+        if len(both) >= MIN_PNP_POINTS:
+            d = depth[both, i - 1]
+            obj = np.stack([(uv[both, i - 1, 0] - K[0, 2]) / K[0, 0] * d, (uv[both, i - 1, 1] - K[1, 2]) / K[1, 1] * d, d], 1)
+            ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+                obj, uv[both, i], K, None, flags=cv2.SOLVEPNP_SQPNP, reprojectionError=2.0, iterationsCount=200
+            )
+            if ok and inliers is not None and len(inliers) >= MIN_PNP_POINTS:
+                rel_R, rel_t = cv2.Rodrigues(rvec)[0], tvec.ravel()
+            else:
+                warn(f"camera_init: PnP failed between frames {i - 1} and {i}; assuming no motion there")
+        else:
+            warn(f"camera_init: only {len(both)} static tracks shared by frames {i - 1} and {i}; assuming no motion there")
+        R, t = rel_R @ R, rel_R @ t + rel_t
+        w2c.append((R, t))
+    return cameras.cam2world_of(np.stack([r for r, _ in w2c]), np.stack([tt for _, tt in w2c]))
+
+
+def _pair_observations(uv, vis, depth, window: int, rng) -> tuple[np.ndarray, ...]:
+    """All (track, t, t') with the track visible at both, valid depth at t, 0 < |t - t'| < window."""
+    ks, ts, t2s = [], [], []
+    T = vis.shape[1]
+    for dt in range(1, window):
+        for sign in (1, -1):
+            t = np.arange(T - dt) if sign == 1 else np.arange(dt, T)
+            t2 = t + sign * dt
+            k, j = np.nonzero(vis[:, t] & vis[:, t2] & (depth[:, t] > 0))
+            ks.append(k), ts.append(t[j]), t2s.append(t2[j])
+    k, t, t2 = (np.concatenate(a) for a in (ks, ts, t2s))
+    if len(k) > MAX_PAIR_RESIDUALS:
+        pick = np.sort(rng.choice(len(k), MAX_PAIR_RESIDUALS, replace=False))
+        k, t, t2 = k[pick], t[pick], t2[pick]
+    return k, t, t2
+
+
+def _pair_residual(ref_a, pose_a, ref_b, pose_b, log_f, uv_a, d_a, uv_b, c):
+    """Track lifted at frame a with the depth prior, reprojected into frame b, minus its pixel (2,)."""
+    X_world = to_world(ref_a, pose_a, cameras.unproject(uv_a, d_a, log_f, c))
+    return cameras.project(to_camera(ref_b, pose_b, X_world), log_f, c) - uv_b
+
+
+def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, device: str = "cpu") -> None:
+    """Fill ``state.cam2world`` and refine ``state.K`` (fx, fy)."""
+    start = time.perf_counter()
+
+    def warn(message: str) -> None:
+        state.warnings.append(message)
+        warnings.warn(message, stacklevel=3)
+
+    uv, vis, depth = _static_tracks(state)
+    K = state.K.copy()
+    init = chain_pnp(uv, vis, depth, K, warn)
+    T = state.num_frames
+    k, ta, tb = _pair_observations(uv, vis, depth, config.window, np.random.default_rng(seed))
+    problem = Problem({"pose": (T, "se3"), "focal": (1, 2)}, device=device)
+    problem.fix("pose", [0])
+    if not config.optimize_focal:
+        problem.fix("focal", [0])
+    c = np.tile(K[:2, 2], (len(k), 1))
+    problem.add(
+        _pair_residual,
+        [("pose", ta), ("pose", tb), ("focal", np.zeros(len(k), np.int64))],
+        [uv[k, ta], depth[k, ta], uv[k, tb], c],
+        loss=config.loss, scale=config.loss_scale_px, name="pair_reprojection",
+    )
+    cameras.add_smoothness(problem, T, config.smoothness_weight)
+    start_values = {"pose": cameras.pose_references(init), "focal": np.log([[K[0, 0], K[1, 1]]])}
+    values, _ = solve(problem, start_values, max_iterations=config.max_iterations)
+    state.cam2world = cameras.cam2world_of_references(values["pose"])
+    state.K = K
+    state.K[0, 0], state.K[1, 1] = np.exp(values["focal"][0])
+    state.timings["camera_init"] = time.perf_counter() - start

@@ -1,0 +1,308 @@
+"""A sparse Levenberg-Marquardt solver for the least-squares stages of dynamic BA.
+
+Problems are built from *residual blocks*: batches of residuals of one form, each residual
+depending on a few rows of a few variables (a frame's pose, a point, the focal lengths).
+Residual functions are written for one residual and evaluated batched with
+``torch.func.vmap``; their Jacobians come from ``torch.func.jacfwd`` the same way, so every
+stage states its cost once and gets exact derivatives. The Jacobian is assembled as a
+``scipy.sparse`` matrix and each LM step solves the damped normal equations with a sparse
+LU factorisation (SuperLU with COLAMD ordering), which exploits the block structure of BA
+(point blocks couple only through cameras) without hand-written Schur complements.
+
+Poses are *manifold* variables (kind ``"se3"``): they are stored as world-to-camera
+``[R (9, row-major), t (3)]`` references, residual functions receive the reference row and a
+6-vector perturbation ``(omega, tau)`` applied as ``R = (I + [omega]x) R_ref``, ``t = t_ref + tau``
+(exact to first order, so the Jacobian at zero perturbation is exact), and accepted steps are
+applied with the exact exponential map. Residuals are thus cheap (no exponential map per
+residual) and the linearisation point is always the current estimate.
+
+Robust losses follow iteratively reweighted least squares: each iteration weights a
+residual component ``r`` by ``rho'(r^2 / s^2)`` for the loss ``rho`` at scale ``s``.
+
+Residual and Jacobian evaluation run on ``device`` (CPU by default, a GPU when given); the
+sparse solve runs on the CPU.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+import torch
+from torch.func import jacfwd, vmap
+
+
+@dataclass
+class _Block:
+    fn: Callable
+    args: list[tuple[str, np.ndarray]]
+    data: tuple[torch.Tensor, ...]
+    loss: str
+    scale: float
+    name: str
+
+
+@dataclass
+class SolveReport:
+    """What a solve did."""
+
+    iterations: int = 0
+    """LM iterations run."""
+    initial_cost: float = 0.0
+    """Robust cost at the start (sum over residuals of ``s^2 rho(r^2 / s^2)``)."""
+    final_cost: float = 0.0
+    """Robust cost at the end."""
+    seconds: float = 0.0
+    """Wall time of the solve."""
+    costs: list[float] = field(default_factory=list)
+    """Cost after each accepted step."""
+
+
+def robust_weight(sq: torch.Tensor, loss: str, scale: float) -> torch.Tensor:
+    """IRLS weight ``rho'(z)`` at ``z = r^2 / s^2`` for the loss ``rho``."""
+    z = sq / scale**2
+    if loss == "linear":
+        return torch.ones_like(z)
+    if loss == "huber":
+        return torch.where(z <= 1, torch.ones_like(z), z.clamp_min(1e-30).rsqrt())
+    if loss == "soft_l1":
+        return (1 + z).rsqrt()
+    if loss == "cauchy":
+        return 1 / (1 + z)
+    raise ValueError(f"unknown loss {loss!r}; expected linear, huber, soft_l1 or cauchy")
+
+
+def robust_cost(sq: torch.Tensor, loss: str, scale: float) -> torch.Tensor:
+    """``s^2 rho(r^2 / s^2)`` summed: the cost the weights of :func:`robust_weight` descend."""
+    z = sq / scale**2
+    if loss == "linear":
+        rho = z
+    elif loss == "huber":
+        rho = torch.where(z <= 1, z, 2 * z.clamp_min(1e-30).sqrt() - 1)
+    elif loss == "soft_l1":
+        rho = 2 * ((1 + z).sqrt() - 1)
+    elif loss == "cauchy":
+        rho = torch.log1p(z)
+    else:
+        raise ValueError(f"unknown loss {loss!r}")
+    return (scale**2 * rho).sum()
+
+
+class Problem:
+    """A nonlinear least-squares problem over named variables.
+
+    Args:
+        variables: name -> (count, dim) for Euclidean variables (e.g. points (M, 3)), or
+            name -> (count, "se3") for poses (tangent dim 6, stored as (count, 12) references).
+        device, dtype: where and in what precision residuals are evaluated.
+    """
+
+    def __init__(self, variables: dict[str, tuple[int, int | str]], *, device: str | torch.device = "cpu", dtype=torch.float64):
+        self.kinds = {name: ("se3" if dim == "se3" else "euclidean") for name, (_, dim) in variables.items()}
+        self.shapes = {name: (count, 6 if dim == "se3" else int(dim)) for name, (count, dim) in variables.items()}
+        self.device, self.dtype = torch.device(device), dtype
+        self.offsets: dict[str, int] = {}
+        n = 0
+        for name, (count, dim) in self.shapes.items():
+            self.offsets[name] = n
+            n += count * dim
+        self.size = n
+        self.free = np.ones(n, dtype=bool)
+        self.blocks: list[_Block] = []
+
+    def fix(self, name: str, rows: Sequence[int] | np.ndarray | slice) -> None:
+        """Hold rows of a variable at their current values (gauge fixing, frozen cameras)."""
+        count, dim = self.shapes[name]
+        mask = np.zeros(count, dtype=bool)
+        mask[rows] = True
+        idx = self.offsets[name] + (np.flatnonzero(mask)[:, None] * dim + np.arange(dim)).ravel()
+        self.free[idx] = False
+
+    def add(
+        self,
+        fn: Callable,
+        args: Sequence[tuple[str, np.ndarray]],
+        data: Sequence[torch.Tensor | np.ndarray] = (),
+        *,
+        loss: str = "linear",
+        scale: float = 1.0,
+        name: str = "",
+    ) -> None:
+        """Add a batch of B residuals ``fn(*args_of_one_element, *data_row) -> (r,)``.
+
+        Args:
+            fn: residual of ONE element. For each entry of ``args`` it takes one row of that
+                variable: a (dim,) value for a Euclidean variable, or two arguments, the (12,)
+                reference pose and the (6,) perturbation, for an ``"se3"`` variable (see
+                :func:`perturbed_pose`). Then one row of each data tensor. Returns (r,).
+            args: ``(variable name, (B,) int row indices)`` per argument.
+            data: per-element data, each with leading dimension B.
+            loss, scale: robust loss of these residuals and its scale.
+        """
+        sizes = {len(idx) for _, idx in args} | {len(d) for d in data}
+        if len(sizes) != 1:
+            raise ValueError(f"residual block {name!r}: arguments and data must have the same length, got {sorted(sizes)}")
+        if sizes.pop() == 0:
+            return
+        tensors = []
+        for d in data:
+            t = torch.as_tensor(np.asarray(d) if not isinstance(d, torch.Tensor) else d, device=self.device)
+            tensors.append(t.to(self.dtype) if t.is_floating_point() else t)
+        self.blocks.append(_Block(fn, [(v, np.asarray(i, dtype=np.int64)) for v, i in args], tuple(tensors), loss, scale, name))
+
+    # -- evaluation -----------------------------------------------------------------------
+
+    def _inputs(self, values: dict[str, torch.Tensor], block: _Block) -> tuple[list[torch.Tensor], tuple[int, ...]]:
+        """The per-element inputs of a block at zero perturbation, and which are differentiated."""
+        inputs, argnums = [], []
+        for name, idx in block.args:
+            rows = values[name][torch.as_tensor(idx, device=self.device)]
+            if self.kinds[name] == "se3":
+                inputs.append(rows)
+                rows = torch.zeros(len(idx), 6, device=self.device, dtype=self.dtype)
+            argnums.append(len(inputs))
+            inputs.append(rows)
+        return inputs, tuple(argnums)
+
+    def residuals(self, values: dict[str, np.ndarray]) -> list[torch.Tensor]:
+        """Residuals of each block, (B, r) tensors, at ``values`` (name -> array)."""
+        vals = self._tensors(values)
+        out = []
+        for b in self.blocks:
+            inputs, _ = self._inputs(vals, b)
+            out.append(vmap(b.fn)(*inputs, *b.data))
+        return out
+
+    def _tensors(self, values: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return {k: torch.as_tensor(v, device=self.device, dtype=self.dtype) for k, v in values.items()}
+
+    def cost(self, values: dict[str, np.ndarray]) -> float:
+        return float(sum(robust_cost(r.square(), b.loss, b.scale) for r, b in zip(self.residuals(values), self.blocks)))
+
+    def linearize(self, values: dict[str, np.ndarray]) -> tuple[np.ndarray, scipy.sparse.csr_matrix, np.ndarray, float]:
+        """``(r, J, w, cost)`` at ``values``: residuals, sparse Jacobian over free variables, IRLS weights."""
+        vals = self._tensors(values)
+        res, wts, rows_all, cols_all, vals_all = [], [], [], [], []
+        cost = 0.0
+        row0 = 0
+        col_of = np.full(self.size, -1, dtype=np.int64)
+        col_of[self.free] = np.arange(int(self.free.sum()))
+        for b in self.blocks:
+            inputs, argnums = self._inputs(vals, b)
+            r = vmap(b.fn)(*inputs, *b.data)  # (B, rd)
+            jacs = vmap(jacfwd(b.fn, argnums=argnums))(*inputs, *b.data)  # each (B, rd, dim)
+            B, rd = r.shape
+            sq = r.square()
+            cost += float(robust_cost(sq, b.loss, b.scale))
+            res.append(r.reshape(-1).cpu().numpy())
+            wts.append(robust_weight(sq, b.loss, b.scale).reshape(-1).cpu().numpy())
+            res_rows = row0 + np.arange(B * rd).reshape(B, rd)
+            for (v, idx), jac in zip(b.args, jacs):
+                dim = self.shapes[v][1]
+                cols = col_of[self.offsets[v] + idx[:, None] * dim + np.arange(dim)]  # (B, dim)
+                rr = np.broadcast_to(res_rows[:, :, None], (B, rd, dim))
+                cc = np.broadcast_to(cols[:, None, :], (B, rd, dim))
+                keep = cc >= 0
+                rows_all.append(rr[keep])
+                cols_all.append(cc[keep])
+                vals_all.append(jac.detach().cpu().numpy()[keep])
+            row0 += B * rd
+        J = scipy.sparse.csr_matrix(
+            (np.concatenate(vals_all), (np.concatenate(rows_all), np.concatenate(cols_all))),
+            shape=(row0, int(self.free.sum())),
+        )
+        return np.concatenate(res), J, np.concatenate(wts), cost
+
+    def step(self, values: dict[str, np.ndarray], dx: np.ndarray) -> dict[str, np.ndarray]:
+        """New values after the step ``dx`` over the free variables (exact retraction for poses)."""
+        full = np.zeros(self.size)
+        full[self.free] = dx
+        out = {}
+        for name, (count, dim) in self.shapes.items():
+            delta = full[self.offsets[name]: self.offsets[name] + count * dim].reshape(count, dim)
+            out[name] = retract_poses(values[name], delta) if self.kinds[name] == "se3" else values[name] + delta
+        return out
+
+
+def perturbed_pose(ref: torch.Tensor, delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """World-to-camera ``(R (3,3), t (3,))`` of a reference (12,) under a perturbation (6,),
+    to first order: ``R = (I + [omega]x) R_ref``, ``t = t_ref + tau``."""
+    R_ref = ref[:9].reshape(3, 3)
+    return R_ref + torch.linalg.cross(delta[:3].expand(3, 3), R_ref.T).T, ref[9:] + delta[3:]
+
+
+def to_camera(ref: torch.Tensor, delta: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+    """World point (3,) -> camera frame of the perturbed pose (see :func:`perturbed_pose`):
+    ``R_ref p + omega x (R_ref p) + t_ref + tau``, without forming matrices."""
+    q = ref[:9].reshape(3, 3) @ point
+    return q + torch.linalg.cross(delta[:3], q) + ref[9:] + delta[3:]
+
+
+def to_world(ref: torch.Tensor, delta: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+    """Camera point (3,) of the perturbed pose -> world: ``R^T (p - t)`` with
+    ``R^T = R_ref^T (I - [omega]x)`` to first order."""
+    a = point - ref[9:] - delta[3:]
+    return ref[:9].reshape(3, 3).T @ (a - torch.linalg.cross(delta[:3], a))
+
+
+def retract_poses(ref: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Apply (count, 6) perturbations exactly: ``R = exp(omega) R_ref``, ``t = t_ref + tau``."""
+    from dynamicverse.geometry.lie import so3_exp
+
+    R = ref[:, :9].reshape(-1, 3, 3)
+    dR = so3_exp(torch.as_tensor(delta[:, :3], dtype=torch.float64)).numpy()
+    return np.concatenate([(dR @ R).reshape(-1, 9), ref[:, 9:] + delta[:, 3:]], axis=1)
+
+
+def solve(
+    problem: Problem,
+    values: dict[str, np.ndarray],
+    *,
+    max_iterations: int = 50,
+    ftol: float = 1e-6,
+    initial_damping: float = 1e-4,
+) -> tuple[dict[str, np.ndarray], SolveReport]:
+    """Minimise ``problem`` from ``values`` (name -> array; poses as (T, 12) references) by
+    Levenberg-Marquardt with IRLS robust weights.
+
+    Each iteration solves ``(J^T W J + lambda diag(J^T W J)) dx = -J^T W r`` sparsely;
+    a step is kept only if it lowers the robust cost, otherwise lambda grows tenfold. Stops
+    when the relative cost decrease falls below ``ftol`` or after ``max_iterations``.
+    """
+    start = time.perf_counter()
+    values = {k: np.array(v, dtype=np.float64) for k, v in values.items()}
+    r, J, w, cost = problem.linearize(values)
+    report = SolveReport(initial_cost=cost, final_cost=cost)
+    lam = initial_damping
+    for _ in range(max_iterations):
+        report.iterations += 1
+        JtW = J.T.multiply(w).tocsr()
+        H = (JtW @ J).tocsc()
+        g = JtW @ r
+        diag = np.maximum(H.diagonal(), 1e-9)
+        accepted = False
+        for _ in range(8):
+            dx = -scipy.sparse.linalg.spsolve((H + scipy.sparse.diags(lam * diag)).tocsc(), g, permc_spec="COLAMD")
+            if np.all(np.isfinite(dx)):
+                trial = problem.step(values, dx)
+                new_cost = problem.cost(trial)
+                if new_cost < cost:
+                    accepted = True
+                    break
+            lam *= 10
+        if not accepted:
+            break
+        decrease = (cost - new_cost) / max(cost, 1e-30)
+        values = trial
+        lam = max(lam / 10, 1e-10)
+        r, J, w, cost = problem.linearize(values)
+        report.costs.append(cost)
+        if decrease < ftol:
+            break
+    report.final_cost = cost
+    report.seconds = time.perf_counter() - start
+    return values, report

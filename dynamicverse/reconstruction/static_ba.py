@@ -1,0 +1,100 @@
+"""Stage 3: static-area bundle adjustment (paper eq. 3, appendix A.2).
+
+Poses, static 3D points and the shared focal lengths are solved jointly: reprojection error
+of every visible observation of the static tracks, under a robust loss, plus the adaptive
+camera smoothness prior. Points start from the depth prior lifted with the stage-2 cameras
+(median over the track's observations). After the solve, points whose mean reprojection
+error exceeds ``outlier_threshold_px`` are removed and the rest re-solved; tracks too short
+for the joint solve are then triangulated with the cameras held fixed.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from dynamicverse.reconstruction import cameras
+from dynamicverse.reconstruction.config import StaticBAConfig
+from dynamicverse.reconstruction.solver import Problem, solve, to_camera
+from dynamicverse.reconstruction.state import STATIC, ReconstructionState
+from dynamicverse.reconstruction.tracks_util import lift_observations, observations
+
+
+def _reprojection(ref, pose, point, log_f, uv, c):
+    """Pixel of a world point in a frame minus the observed pixel (2,)."""
+    return cameras.project(to_camera(ref, pose, point), log_f, c) - uv
+
+
+def initial_points(state: ReconstructionState, keep: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
+    """(N, 3) world points of the selected tracks: median of their lifted observations (NaN if none)."""
+    k, t, uv = observations(state.tracks, keep)
+    lifted = lift_observations(state, k, t, uv, K, cam2world)
+    points = np.full((len(state.tracks), 3), np.nan)
+    order = np.argsort(k, kind="stable")
+    k, lifted = k[order], lifted[order]
+    bounds = np.flatnonzero(np.r_[True, k[1:] != k[:-1], True])
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        good = lifted[lo:hi][np.isfinite(lifted[lo:hi, 0])]
+        if len(good):
+            points[k[lo]] = np.median(good, axis=0)
+    return points
+
+
+def _solve_points(state, config, K, cam2world, point_ids, points0, *, optimize_cameras: bool, device: str):
+    """Solve reprojection over the observations of ``point_ids``; returns (values, energies (P,))."""
+    T = state.num_frames
+    P = len(point_ids)
+    keep = np.zeros(len(state.tracks), bool)
+    keep[point_ids] = True
+    k, t, uv = observations(state.tracks, keep)
+    row_of = np.full(len(state.tracks), -1)
+    row_of[point_ids] = np.arange(P)
+    p = row_of[k]
+    problem = Problem({"pose": (T, "se3"), "point": (P, 3), "focal": (1, 2)}, device=device)
+    problem.fix("pose", [0] if optimize_cameras else slice(None))
+    if not (optimize_cameras and config.optimize_focal):
+        problem.fix("focal", [0])
+    problem.add(
+        _reprojection, [("pose", t), ("point", p), ("focal", np.zeros(len(k), np.int64))],
+        [uv, np.tile(K[:2, 2], (len(k), 1))], loss=config.loss, scale=config.loss_scale_px, name="reprojection",
+    )
+    if optimize_cameras:
+        cameras.add_smoothness(problem, T, config.smoothness_weight)
+    start = {"pose": cameras.pose_references(cam2world), "point": points0, "focal": np.log([[K[0, 0], K[1, 1]]])}
+    values, _ = solve(problem, start, max_iterations=config.max_iterations)
+    err = np.linalg.norm(problem.residuals(values)[0].cpu().numpy(), axis=1)
+    energy = np.bincount(p, weights=err, minlength=P) / np.maximum(np.bincount(p, minlength=P), 1)
+    return values, energy
+
+
+def run(state: ReconstructionState, config: StaticBAConfig, *, device: str = "cpu") -> None:
+    """Refine ``state.cam2world`` and ``state.K``; fill the static point fields."""
+    start = time.perf_counter()
+    static = np.ones(len(state.tracks), bool) if state.track_labels is None else state.track_labels == STATIC
+    length = state.tracks.visible.sum(axis=1)
+    points0 = initial_points(state, static, state.K, state.cam2world)
+    usable = static & np.isfinite(points0[:, 0])
+    long_ids = np.flatnonzero(usable & (length >= config.min_track_length))
+    short_ids = np.flatnonzero(usable & (length >= 2) & (length < config.min_track_length))
+    K, cam2world = state.K.copy(), state.cam2world
+    energy = np.zeros(0)
+    for _ in range(2):  # solve, drop outliers, solve again
+        values, energy = _solve_points(state, config, K, cam2world, long_ids, points0[long_ids], optimize_cameras=True, device=device)
+        cam2world = cameras.cam2world_of_references(values["pose"])
+        K[0, 0], K[1, 1] = np.exp(values["focal"][0])
+        points0[long_ids] = values["point"]
+        inlier = energy <= config.outlier_threshold_px
+        if inlier.all():
+            break
+        long_ids, energy = long_ids[inlier], energy[inlier]
+    ids, pts, energies = [long_ids], [points0[long_ids]], [energy]
+    if len(short_ids):
+        values, short_energy = _solve_points(state, config, K, cam2world, short_ids, points0[short_ids], optimize_cameras=False, device=device)
+        good = short_energy <= config.outlier_threshold_px
+        ids.append(short_ids[good]), pts.append(values["point"][good]), energies.append(short_energy[good])
+    state.cam2world, state.K = cam2world, K
+    state.static_track_index = np.concatenate(ids)
+    state.static_points = np.concatenate(pts)
+    state.static_energy = np.concatenate(energies)
+    state.timings["static_ba"] = time.perf_counter() - start
