@@ -44,6 +44,7 @@ class _Block:
     loss: str
     scale: float
     name: str
+    jac: Callable | None = None
 
 
 @dataclass
@@ -131,6 +132,7 @@ class Problem:
         loss: str = "linear",
         scale: float = 1.0,
         name: str = "",
+        jac: Callable | None = None,
     ) -> None:
         """Add a batch of B residuals ``fn(*args_of_one_element, *data_row) -> (r,)``.
 
@@ -142,6 +144,10 @@ class Problem:
             args: ``(variable name, (B,) int row indices)`` per argument.
             data: per-element data, each with leading dimension B.
             loss, scale: robust loss of these residuals and its scale.
+            jac: optional hand-written batched linearisation for hot residuals: called with the
+                same inputs batched (zero perturbations for poses), returns ``(r (B, r),
+                [J (B, r, dim) per differentiated argument])``. It must agree with ``fn``'s
+                autodiff Jacobian (tests check it); ``fn`` is still used for costs.
         """
         sizes = {len(idx) for _, idx in args} | {len(d) for d in data}
         if len(sizes) != 1:
@@ -152,7 +158,7 @@ class Problem:
         for d in data:
             t = torch.as_tensor(np.asarray(d) if not isinstance(d, torch.Tensor) else d, device=self.device)
             tensors.append(t.to(self.dtype) if t.is_floating_point() else t)
-        self.blocks.append(_Block(fn, [(v, np.asarray(i, dtype=np.int64)) for v, i in args], tuple(tensors), loss, scale, name))
+        self.blocks.append(_Block(fn, [(v, np.asarray(i, dtype=np.int64)) for v, i in args], tuple(tensors), loss, scale, name, jac))
 
     # -- evaluation -----------------------------------------------------------------------
 
@@ -193,8 +199,10 @@ class Problem:
         col_of[self.free] = np.arange(int(self.free.sum()))
         for b in self.blocks:
             inputs, argnums = self._inputs(vals, b)
-            r = vmap(b.fn)(*inputs, *b.data)  # (B, rd)
-            jacs = vmap(jacfwd(b.fn, argnums=argnums))(*inputs, *b.data)  # each (B, rd, dim)
+            if b.jac is not None:
+                r, jacs = b.jac(*inputs, *b.data)
+            else:
+                r, jacs = autodiff_linearization(b.fn, argnums, inputs, b.data)
             B, rd = r.shape
             sq = r.square()
             cost += float(robust_cost(sq, b.loss, b.scale))
@@ -228,6 +236,17 @@ class Problem:
         return out
 
 
+def autodiff_linearization(fn: Callable, argnums: tuple[int, ...], inputs, data) -> tuple[torch.Tensor, tuple]:
+    """``(r (B, r), Jacobians (B, r, dim) w.r.t. inputs[argnums])`` of a per-element ``fn``, batched."""
+
+    def with_value(*a):
+        out = fn(*a)
+        return out, out
+
+    jacs, r = vmap(jacfwd(with_value, argnums=argnums, has_aux=True))(*inputs, *data)
+    return r, jacs
+
+
 def perturbed_pose(ref: torch.Tensor, delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """World-to-camera ``(R (3,3), t (3,))`` of a reference (12,) under a perturbation (6,),
     to first order: ``R = (I + [omega]x) R_ref``, ``t = t_ref + tau``."""
@@ -258,6 +277,53 @@ def retract_poses(ref: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return np.concatenate([(dR @ R).reshape(-1, 9), ref[:, 9:] + delta[:, 3:]], axis=1)
 
 
+class _SchurSolver:
+    """Solves damped normal equations by eliminating a variable whose (dim x dim) blocks are
+    independent of each other (the points of BA): ``S = A - B C^-1 B^T`` on the rest."""
+
+    def __init__(self, problem: Problem, name: str) -> None:
+        count, dim = problem.shapes[name]
+        own = np.zeros(problem.size, bool)
+        own[problem.offsets[name]: problem.offsets[name] + count * dim] = True
+        free_own = own[problem.free]
+        if free_own.sum() % dim:
+            raise ValueError(f"cannot eliminate {name!r}: some of its rows are partly fixed")
+        self.dim = dim
+        self.elim = np.flatnonzero(free_own)
+        self.keep = np.flatnonzero(~free_own)
+
+    def __call__(self, H: scipy.sparse.csc_matrix, g: np.ndarray) -> np.ndarray | None:
+        """The LM step ``-H^-1 g``, or None when the eliminated rows are coupled or singular."""
+        d, n = self.dim, len(self.elim) // self.dim
+        H = H.tocsr()
+        C = H[self.elim][:, self.elim].tocoo()
+        if np.any(C.row // d != C.col // d):
+            return None
+        blocks = np.zeros((n, d, d))
+        blocks[C.row // d, C.row % d, C.col % d] = C.data
+        try:
+            inv = np.linalg.inv(blocks)
+        except np.linalg.LinAlgError:
+            return None
+        Cinv = scipy.sparse.bsr_matrix((inv, np.arange(n), np.arange(n + 1)), shape=(n * d, n * d)).tocsr()
+        rows = H[self.keep]
+        A, B = rows[:, self.keep], rows[:, self.elim]
+        BCinv = B @ Cinv
+        S = (A - BCinv @ B.T).toarray()
+        try:
+            dk = np.linalg.solve(S, -(g[self.keep] - BCinv @ g[self.elim]))
+        except np.linalg.LinAlgError:
+            return None
+        dx = np.empty_like(g)
+        dx[self.keep] = dk
+        dx[self.elim] = -(Cinv @ (g[self.elim] + B.T @ dk))
+        return dx
+
+
+def _sparse_solve(H: scipy.sparse.csc_matrix, g: np.ndarray) -> np.ndarray:
+    return -scipy.sparse.linalg.spsolve(H.tocsc(), g, permc_spec="COLAMD")
+
+
 def solve(
     problem: Problem,
     values: dict[str, np.ndarray],
@@ -265,18 +331,24 @@ def solve(
     max_iterations: int = 50,
     ftol: float = 1e-6,
     initial_damping: float = 1e-4,
+    eliminate: str | None = None,
 ) -> tuple[dict[str, np.ndarray], SolveReport]:
     """Minimise ``problem`` from ``values`` (name -> array; poses as (T, 12) references) by
     Levenberg-Marquardt with IRLS robust weights.
 
-    Each iteration solves ``(J^T W J + lambda diag(J^T W J)) dx = -J^T W r`` sparsely;
-    a step is kept only if it lowers the robust cost, otherwise lambda grows tenfold. Stops
-    when the relative cost decrease falls below ``ftol`` or after ``max_iterations``.
+    Each iteration solves ``(J^T W J + lambda diag(J^T W J)) dx = -J^T W r``; a step is kept
+    only if it lowers the robust cost, otherwise lambda grows tenfold. Stops when the relative
+    cost decrease falls below ``ftol`` or after ``max_iterations``.
+
+    ``eliminate`` names a variable whose rows no residual couples (BA points): it is removed
+    by the Schur complement, leaving a small dense system in the other variables; otherwise
+    (or if the rows turn out coupled) the whole system is solved by sparse LU.
     """
     start = time.perf_counter()
     values = {k: np.array(v, dtype=np.float64) for k, v in values.items()}
     r, J, w, cost = problem.linearize(values)
     report = SolveReport(initial_cost=cost, final_cost=cost)
+    schur = _SchurSolver(problem, eliminate) if eliminate is not None else None
     lam = initial_damping
     for _ in range(max_iterations):
         report.iterations += 1
@@ -286,7 +358,10 @@ def solve(
         diag = np.maximum(H.diagonal(), 1e-9)
         accepted = False
         for _ in range(8):
-            dx = -scipy.sparse.linalg.spsolve((H + scipy.sparse.diags(lam * diag)).tocsc(), g, permc_spec="COLAMD")
+            damped = (H + scipy.sparse.diags(lam * diag)).tocsc()
+            dx = schur(damped, g) if schur is not None else None
+            if dx is None:
+                dx = _sparse_solve(damped, g)
             if np.all(np.isfinite(dx)):
                 trial = problem.step(values, dx)
                 new_cost = problem.cost(trial)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import torch
 
 from dynamicverse.reconstruction import cameras
 from dynamicverse.reconstruction.config import StaticBAConfig
@@ -24,6 +25,35 @@ from dynamicverse.reconstruction.tracks_util import lift_observations, observati
 def _reprojection(ref, pose, point, log_f, uv, c):
     """Pixel of a world point in a frame minus the observed pixel (2,)."""
     return cameras.project(to_camera(ref, pose, point), log_f, c) - uv
+
+
+def reprojection_linearization(ref, pose, point, log_f, uv, c):
+    """Batched residuals of :func:`_reprojection` and their Jacobians at zero pose perturbation:
+    w.r.t. the pose (B, 2, 6) ``[d/domega, d/dtau]``, the point (B, 2, 3) and log focal (B, 2, 2).
+
+    With ``q = R_ref X`` and ``p = q + t_ref``: ``dp/domega = -[q]x``, ``dp/dtau = I``,
+    ``dp/dX = R_ref``, ``d(uv)/dp = [[fx/z, 0, -fx x/z^2], [0, fy/z, -fy y/z^2]]`` and
+    ``d(uv)/dlog f = diag(fx x/z, fy y/z)``.
+    """
+    R = ref[:, :9].reshape(-1, 3, 3)
+    q = torch.einsum("bij,bj->bi", R, point)
+    p = q + ref[:, 9:]
+    f = torch.exp(log_f)
+    x, y, z = p.unbind(-1)
+    xn, yn = x / z, y / z
+    r = torch.stack([f[:, 0] * xn, f[:, 1] * yn], -1) + c - uv
+    zero = torch.zeros_like(z)
+    d_uv_dp = torch.stack(
+        [torch.stack([f[:, 0] / z, zero, -f[:, 0] * xn / z], -1), torch.stack([zero, f[:, 1] / z, -f[:, 1] * yn / z], -1)], 1
+    )
+    qx, qy, qz = q.unbind(-1)
+    neg_hat_q = torch.stack(
+        [torch.stack([zero, qz, -qy], -1), torch.stack([-qz, zero, qx], -1), torch.stack([qy, -qx, zero], -1)], 1
+    )
+    J_pose = torch.cat([d_uv_dp @ neg_hat_q, d_uv_dp], dim=2)
+    J_point = d_uv_dp @ R
+    J_focal = torch.diag_embed(torch.stack([f[:, 0] * xn, f[:, 1] * yn], -1))
+    return r, (J_pose, J_point, J_focal)
 
 
 def initial_points(state: ReconstructionState, keep: np.ndarray, K: np.ndarray, cam2world: np.ndarray) -> np.ndarray:
@@ -58,11 +88,12 @@ def _solve_points(state, config, K, cam2world, point_ids, points0, *, optimize_c
     problem.add(
         _reprojection, [("pose", t), ("point", p), ("focal", np.zeros(len(k), np.int64))],
         [uv, np.tile(K[:2, 2], (len(k), 1))], loss=config.loss, scale=config.loss_scale_px, name="reprojection",
+        jac=reprojection_linearization,
     )
     if optimize_cameras:
         cameras.add_smoothness(problem, T, config.smoothness_weight)
     start = {"pose": cameras.pose_references(cam2world), "point": points0, "focal": np.log([[K[0, 0], K[1, 1]]])}
-    values, _ = solve(problem, start, max_iterations=config.max_iterations)
+    values, _ = solve(problem, start, max_iterations=config.max_iterations, eliminate="point")
     err = np.linalg.norm(problem.residuals(values)[0].cpu().numpy(), axis=1)
     energy = np.bincount(p, weights=err, minlength=P) / np.maximum(np.bincount(p, minlength=P), 1)
     return values, energy
