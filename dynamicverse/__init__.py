@@ -8,6 +8,7 @@ Main entry points:
     - :func:`open_dataset`: a handle on a written dataset (local path or http(s) URL).
     - :mod:`dynamicverse.loaders`: PyTorch datasets over those shards.
     - :mod:`dynamicverse.synthetic`: procedural 4D scenes with full ground truth.
+    - :func:`reconstruct`: cameras, metric depth and dynamic masks of a video (dynamic BA).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ _LAZY = {
     "write_dataset": "dynamicverse.io.writer",
     "open_dataset": "dynamicverse.io.reader",
     "Dataset": "dynamicverse.io.reader",
+    "reconstruct": "dynamicverse.reconstruction.api",
 }
 
 __all__ = ["__version__", *_LAZY]

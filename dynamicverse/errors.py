@@ -99,5 +99,9 @@ class EvaluationError(DynamicVerseError, ValueError):
     """Predictions and ground truth cannot be evaluated together (lengths, timestamps, no valid pixels)."""
 
 
+class ReconstructionError(DynamicVerseError, ValueError):
+    """Inputs to reconstruction cannot give a meaningful result (too few tracks, mismatched lengths)."""
+
+
 class BuilderError(DynamicVerseError):
     """A source dataset folder is missing or malformed."""
