@@ -115,3 +115,24 @@ def test_smoothness_prior_is_zero_for_constant_motion_and_grows_with_jerk():
     assert smooth.abs().max() < 1e-9
     jerk = cameras.smoothness_residual(refs[0], zero, refs[1], zero, refs[2], torch.tensor([0, 0, 0, 0.05, 0, 0.0], dtype=torch.float64), eps)
     assert jerk[3:].abs().max() > 0.3
+
+
+def test_hand_written_pair_jacobian_matches_autodiff():
+    from dynamicverse.reconstruction.camera_init import _pair_residual, pair_linearization
+
+    rng = np.random.default_rng(4)
+    B = 40
+
+    def pose():
+        R = so3_exp(torch.tensor(rng.normal(0, 0.3, (B, 3)))).reshape(B, 9)
+        return torch.cat([R, torch.tensor(rng.normal(0, 0.2, (B, 3)))], 1)
+
+    inputs = [pose(), torch.zeros(B, 6, dtype=torch.float64), pose(), torch.zeros(B, 6, dtype=torch.float64),
+              torch.log(torch.tensor([[300.0, 320.0]] * B, dtype=torch.float64))]
+    data = (torch.tensor(rng.uniform(0, 300, (B, 2))), torch.tensor(rng.uniform(3, 8, B)),
+            torch.tensor(rng.uniform(0, 300, (B, 2))), torch.tensor([[160.0, 120.0]] * B, dtype=torch.float64))
+    r_auto, j_auto = autodiff_linearization(_pair_residual, (1, 3, 4), inputs, data)
+    r_hand, j_hand = pair_linearization(*inputs, *data)
+    assert torch.allclose(r_auto, r_hand)
+    for a, h in zip(j_auto, j_hand):
+        assert torch.allclose(a, h, atol=1e-8)

@@ -13,10 +13,11 @@ import warnings
 
 import cv2
 import numpy as np
+import torch
 
 from dynamicverse.reconstruction import cameras
 from dynamicverse.reconstruction.config import CameraInitConfig
-from dynamicverse.reconstruction.solver import Problem, solve, to_camera, to_world
+from dynamicverse.reconstruction.solver import Problem, marginal_std, solve, to_camera, to_world
 from dynamicverse.reconstruction.state import STATIC, ReconstructionState
 from dynamicverse.reconstruction.tracks_util import sample_nearest
 
@@ -87,6 +88,45 @@ def _pair_residual(ref_a, pose_a, ref_b, pose_b, log_f, uv_a, d_a, uv_b, c):
     return cameras.project(to_camera(ref_b, pose_b, X_world), log_f, c) - uv_b
 
 
+def _hat(v: torch.Tensor) -> torch.Tensor:
+    """(B, 3) -> (B, 3, 3) skew matrices."""
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], 1)
+
+
+def pair_linearization(ref_a, pose_a, ref_b, pose_b, log_f, uv_a, d_a, uv_b, c):
+    """Batched :func:`_pair_residual` and its Jacobians at zero pose perturbation: w.r.t. pose a
+    (B, 2, 6), pose b (B, 2, 6) and log focal (B, 2, 2).
+
+    With the lifted point ``X_c``, ``a = X_c - t_a``, ``X_w = R_a^T a``, ``q = R_b X_w`` and
+    ``p = q + t_b``: ``dX_w/domega_a = R_a^T [a]x``, ``dX_w/dtau_a = -R_a^T``,
+    ``dp/domega_b = -[q]x``, ``dp/dtau_b = I``; focal enters both the lift and the projection.
+    """
+    Ra, ta = ref_a[:, :9].reshape(-1, 3, 3), ref_a[:, 9:]
+    Rb, tb = ref_b[:, :9].reshape(-1, 3, 3), ref_b[:, 9:]
+    f = torch.exp(log_f)
+    xy = (uv_a - c) / f * d_a[:, None]
+    Xc = torch.cat([xy, d_a[:, None]], 1)
+    a = Xc - ta
+    RaT = Ra.transpose(1, 2)
+    Xw = torch.einsum("bij,bj->bi", RaT, a)
+    q = torch.einsum("bij,bj->bi", Rb, Xw)
+    p = q + tb
+    x, y, z = p.unbind(-1)
+    r = torch.stack([f[:, 0] * x / z, f[:, 1] * y / z], -1) + c - uv_b
+    zero = torch.zeros_like(z)
+    D = torch.stack([torch.stack([f[:, 0] / z, zero, -f[:, 0] * x / z**2], -1),
+                     torch.stack([zero, f[:, 1] / z, -f[:, 1] * y / z**2], -1)], 1)  # (B, 2, 3)
+    DRb = D @ Rb
+    J_a = torch.cat([DRb @ RaT @ _hat(a), -(DRb @ RaT)], 2)
+    J_b = torch.cat([-(D @ _hat(q)), D], 2)
+    dXc_dlogf = torch.zeros(len(z), 3, 2, dtype=z.dtype)
+    dXc_dlogf[:, 0, 0], dXc_dlogf[:, 1, 1] = -xy[:, 0], -xy[:, 1]
+    J_f = torch.diag_embed(torch.stack([f[:, 0] * x / z, f[:, 1] * y / z], -1)) + DRb @ RaT @ dXc_dlogf
+    return r, (J_a, J_b, J_f)
+
+
 def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, device: str = "cpu") -> None:
     """Fill ``state.cam2world`` and refine ``state.K`` (fx, fy)."""
     start = time.perf_counter()
@@ -109,11 +149,20 @@ def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, 
         _pair_residual,
         [("pose", ta), ("pose", tb), ("focal", np.zeros(len(k), np.int64))],
         [uv[k, ta], depth[k, ta], uv[k, tb], c],
-        loss=config.loss, scale=config.loss_scale_px, name="pair_reprojection",
+        loss=config.loss, scale=config.loss_scale_px, name="pair_reprojection", jac=pair_linearization,
     )
     cameras.add_smoothness(problem, T, config.smoothness_weight)
+    cameras.add_focal_prior(problem, np.log([K[0, 0], K[1, 1]]), config.focal_prior_sigma)
     start_values = {"pose": cameras.pose_references(init), "focal": np.log([[K[0, 0], K[1, 1]]])}
     values, _ = solve(problem, start_values, max_iterations=config.max_iterations)
+    if config.optimize_focal:
+        std = marginal_std(problem, values, "focal", exclude=("focal_prior",))
+        log_f, note = cameras.settle_focal(values["focal"][0], start_values["focal"][0], std, config.focal_observability_std)
+        if note is not None:
+            warn(f"camera_init: {note} (data-only std of log focal: {std[0]:.3f}, {std[1]:.3f})")
+            state.focal_observable = False
+            problem.fix("focal", [0])
+            values, _ = solve(problem, {**values, "focal": log_f[None]}, max_iterations=config.max_iterations)
     state.cam2world = cameras.cam2world_of_references(values["pose"])
     state.K = K
     state.K[0, 0], state.K[1, 1] = np.exp(values["focal"][0])

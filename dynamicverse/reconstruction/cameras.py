@@ -89,3 +89,39 @@ def add_smoothness(problem, num_frames: int, weight: float, *, eps_rot: float = 
         return weight * smoothness_residual(ra, pa, rb, pb, rc, pc, e)
 
     problem.add(fn, [("pose", a), ("pose", b), ("pose", c)], [eps], loss="linear", name="smoothness")
+
+
+def add_focal_prior(problem, log_focal_prior: np.ndarray, sigma_log: float) -> None:
+    """Anchor ``log fx, log fy`` to the prior with standard deviation ``sigma_log`` (log units).
+
+    Needed because focal length is unobservable from tracks and a depth prior when the camera
+    only translates (the flow ``f t / z`` trades focal against translation); when rotation
+    makes it observable, the data terms outweigh this single residual.
+    """
+    if sigma_log <= 0:
+        return
+    prior = np.asarray(log_focal_prior, dtype=np.float64).reshape(1, 2)
+    problem.add(lambda f, f0: (f - f0) / sigma_log, [("focal", np.zeros(1, np.int64))], [prior], name="focal_prior")
+
+
+def settle_focal(log_f: np.ndarray, log_f_prior: np.ndarray, std: np.ndarray, max_std: float) -> tuple[np.ndarray, str | None]:
+    """Keep estimated focal lengths only where the data determine them.
+
+    Args:
+        log_f: (2,) estimated log fx, log fy. log_f_prior: (2,) the input guess.
+        std: (2,) data-only marginal standard deviations of the estimates (log units).
+        max_std: largest standard deviation accepted.
+
+    Returns:
+        ``(log_f (2,), note)``: both estimates if both are determined; if one is, the other
+        follows it with the prior's aspect ratio; if neither, the prior. ``note`` says what
+        was done, or is None.
+    """
+    ok = np.asarray(std) <= max_std
+    if ok.all():
+        return np.asarray(log_f), None
+    if ok.any():
+        good = int(np.flatnonzero(ok)[0])
+        out = log_f_prior + (log_f[good] - log_f_prior[good])
+        return out, f"focal length: {'fy' if good == 0 else 'fx'} is not determined by the data; it follows {'fx' if good == 0 else 'fy'} with the prior aspect ratio"
+    return np.asarray(log_f_prior), "focal length is not determined by the data (the camera barely rotates); kept the input guess"

@@ -68,6 +68,12 @@ class CameraInitConfig:
     """Weight of the camera smoothness prior (relative to one pixel of reprojection error)."""
     optimize_focal: bool = True
     """Estimate fx and fy (shared by all frames); principal point stays at the prior."""
+    focal_prior_sigma: float = 0.2
+    """Standard deviation of the prior on log focal length around the input guess (0 = none):
+    focal is unobservable for a purely translating camera, and this keeps it at the prior there."""
+    focal_observability_std: float = 0.05
+    """If the data alone leave log focal more uncertain than this (marginal standard deviation),
+    the focal length is declared unobservable: the input guess is kept and poses re-solved."""
     loss: str = "huber"
     """Robust loss of scipy.optimize.least_squares: "linear", "huber", "soft_l1", "cauchy"."""
     loss_scale_px: float = 2.0
@@ -84,12 +90,15 @@ class StaticBAConfig:
     """Weight of the adaptive camera smoothness prior of appendix A.2."""
     optimize_focal: bool = True
     """Refine the shared fx and fy."""
+    focal_prior_sigma: float = 0.2
+    """Standard deviation of the prior on log focal length around the stage's input (0 = none)."""
     loss: str = "huber"
     """Robust loss (as in :class:`CameraInitConfig`)."""
     loss_scale_px: float = 1.5
     """Residual scale of the robust loss, pixels."""
     outlier_threshold_px: float = 3.0
-    """Points whose mean reprojection error exceeds this after the solve are removed, pixels."""
+    """Observations reprojecting worse than this after the first solve are removed, and tracks
+    left with fewer than two observations, pixels."""
     min_track_length: int = 5
     """Tracks seen in fewer frames are left out of the solve and triangulated afterwards."""
     max_iterations: int = 60
@@ -98,42 +107,98 @@ class StaticBAConfig:
 
 @dataclass
 class NonRigidConfig:
-    """Stage 4: per-frame dynamic points with ARAP and temporal smoothness, cameras frozen."""
+    """Stage 4: per-frame dynamic points with ARAP and temporal smoothness, cameras frozen.
+
+    Residual weights are relative to one pixel of reprojection error. See
+    ``dynamicverse.reconstruction.nonrigid_ba`` and docs/reconstruction.md ("Stage 4").
+    """
 
     knn: int = 6
-    """Neighbours per control point for the as-rigid-as-possible term."""
-    arap_weight: float = 10.0
-    """Weight of the ARAP term (per metre of distance change)."""
-    smooth_weight: float = 2.0
-    """Weight of the temporal smoothness term (per metre of displacement)."""
-    depth_prior_weight: float = 0.5
-    """Weight of a log-depth anchor to the depth prior, keeping the ill-posed depth near it."""
+    """Neighbours per control point for the as-rigid-as-possible term (kNN in 3D at a
+    reference frame, see :func:`dynamicverse.reconstruction.nonrigid_ba.arap_edges`)."""
+    arap_max_distance_factor: float = 3.0
+    """Neighbour pairs farther apart than this times the median neighbour distance are dropped
+    (keeps ARAP from tying separate objects together); ratio."""
+    arap_weight: float = 20.0
+    """Weight of the ARAP term, per unit of RELATIVE change of a neighbour distance between
+    consecutive frames (change / mean distance; scale-invariant, see nonrigid_ba)."""
+    smooth_weight: float = 20.0
+    """Weight of the temporal smoothness term, per unit of displacement between consecutive
+    frames RELATIVE to the point's camera depth (metres per metre)."""
+    depth_prior_weight: float = 10.0
+    """Weight of the log-depth anchor ``log z_cam - log d_prior`` (an addition to the paper:
+    depth along each viewing ray is otherwise unconstrained), per unit of log depth."""
+    anchor_static_scale: bool = True
+    """Correct the depth prior of each frame by the median scale ``z / d_prior`` of the static
+    points seen in it before lifting and anchoring (1 where a frame sees none)."""
+    loss: str = "huber"
+    """Robust loss of the reprojection term (as in :class:`CameraInitConfig`)."""
+    loss_scale_px: float = 1.5
+    """Residual scale of the robust loss, pixels."""
+    prior_loss: str = "huber"
+    """Robust loss of the ARAP, smoothness and anchor terms (tracks crossing occlusion edges
+    give a few huge prior residuals that a quadratic loss would spread over their neighbours)."""
+    arap_loss_scale: float = 0.1
+    """Scale of the ARAP robust loss, relative distance change (before the weight)."""
+    smooth_loss_scale: float = 0.05
+    """Scale of the smoothness robust loss, displacement / depth (before the weight)."""
+    anchor_loss_scale_log: float = 0.1
+    """Scale of the anchor robust loss, log depth."""
+    depth_median_window: int = 5
+    """Observations whose prior log depth differs from the running median over this many
+    visible frames of the track by more than ``depth_jump_log`` get the median instead (for
+    the start and the anchor): the prior at an occlusion edge belongs to the other surface."""
+    depth_jump_log: float = 0.15
+    """See ``depth_median_window``; log depth."""
     energy_quantile: float = 0.95
     """Control points above this quantile of energy (and above ``energy_floor``) are filtered."""
     energy_floor: float = 1.0
-    """Energies below this are never filtered."""
+    """Energies below this are never filtered (pixels + weighted prior residuals)."""
     max_iterations: int = 40
     """Most solver iterations."""
+    interp_sigma_factor: float = 1.5
+    """Dense depth: the Gaussian of the normalised-convolution interpolation of the scale map
+    has sigma = this times the mean spacing of the control points, ``sqrt(area / count)``."""
+    interp_min_sigma_px: float = 4.0
+    """Dense depth: smallest interpolation sigma, pixels."""
 
 
 @dataclass
 class FlowRefineConfig:
-    """Stage 5: static depth refined to agree with optical flow in sliding windows, cameras frozen."""
+    """Stage 5: static depth refined to agree with optical flow in sliding windows, cameras frozen.
+
+    See ``dynamicverse.reconstruction.flow_refine`` and docs/reconstruction.md ("Stage 5").
+    """
 
     window: int = 5
-    """Window length in frames; each frame is compared with the others of its window."""
+    """Window length in frames, centred on each frame t: t is compared with every t' with
+    ``0 < |t' - t| <= window // 2``."""
     grid: tuple[int, int] = (12, 20)
     """Rows and columns of the per-frame log-depth correction grid (bilinear between nodes)."""
     sample_step: int = 8
     """Pixels sampled every ``sample_step`` pixels in confidently static regions."""
+    max_samples_per_frame: int = 3000
+    """The step grows (for large frames) until a frame has at most this many samples."""
     loss: str = "huber"
     """Robust loss on the flow residual (L1-like above the scale)."""
     loss_scale_px: float = 1.0
     """Residual scale of the robust loss, pixels."""
-    regularization: float = 1.0
-    """Weight of the smoothness of the correction grid (per unit of log depth)."""
+    fb_threshold_px: float = 1.0
+    """Confidence: forward-backward flow inconsistency above this rejects a sample, pixels."""
+    agree_threshold_px: float = 3.0
+    """Confidence: induced-minus-estimated flow above ``max(agree_threshold_px,
+    agree_factor * median of the pair)`` rejects a sample, pixels."""
+    agree_factor: float = 3.0
+    """See ``agree_threshold_px``; ratio to the median flow disagreement of the frame pair."""
+    regularization: float = 10.0
+    """Weight of the smoothness of the correction grid (per unit of log depth between nodes)."""
+    prior_weight: float = 0.01
+    """Weight pulling each grid node to 0 (keeps nodes without data, or frames without
+    parallax, at the input depth), per unit of log depth."""
+    rounds: int = 2
+    """Solve, recompute the confident samples with the refined depth, solve again (rounds)."""
     max_iterations: int = 30
-    """Most solver iterations."""
+    """Most solver iterations per round."""
 
 
 @dataclass

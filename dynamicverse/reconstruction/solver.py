@@ -25,6 +25,7 @@ sparse solve runs on the CPU.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -320,6 +321,30 @@ class _SchurSolver:
         return dx
 
 
+def marginal_std(problem: Problem, values: dict[str, np.ndarray], name: str, *, exclude: Sequence[str] = ()) -> np.ndarray:
+    """Standard deviations (dim,) of a one-row variable at ``values`` from the Gauss-Newton
+    covariance ``sigma^2 (J^T W J)^-1`` of the residual blocks not named in ``exclude``.
+
+    ``sigma^2`` is the weighted residual variance (robust cost over degrees of freedom); other
+    variables are marginalised (all of them free). Infinite where the data leave it undetermined.
+    """
+    kept = [b for b in problem.blocks if b.name not in exclude]
+    blocks, problem.blocks = problem.blocks, kept
+    try:
+        r, J, w, cost = problem.linearize(values)
+    finally:
+        problem.blocks = blocks
+    H = (J.T.multiply(w) @ J).toarray()
+    cols = np.cumsum(problem.free) - 1
+    idx = cols[problem.offsets[name]: problem.offsets[name] + problem.shapes[name][1]]
+    sigma2 = 2 * cost / max(len(r) - H.shape[0], 1)
+    try:
+        cov = np.linalg.pinv(H, rcond=1e-12, hermitian=True)
+    except np.linalg.LinAlgError:
+        return np.full(len(idx), np.inf)
+    return np.sqrt(np.maximum(np.diag(cov)[idx] * sigma2, 0))
+
+
 def _sparse_solve(H: scipy.sparse.csc_matrix, g: np.ndarray) -> np.ndarray:
     return -scipy.sparse.linalg.spsolve(H.tocsc(), g, permc_spec="COLAMD")
 
@@ -329,7 +354,7 @@ def solve(
     values: dict[str, np.ndarray],
     *,
     max_iterations: int = 50,
-    ftol: float = 1e-6,
+    ftol: float = 1e-4,
     initial_damping: float = 1e-4,
     eliminate: str | None = None,
 ) -> tuple[dict[str, np.ndarray], SolveReport]:
@@ -378,6 +403,9 @@ def solve(
         report.costs.append(cost)
         if decrease < ftol:
             break
+    if os.environ.get("DYNAMICVERSE_SOLVER_DEBUG"):
+        print(f"solve: {report.iterations} iterations, cost {report.initial_cost:.4g} -> {cost:.4g}, "
+              f"{time.perf_counter() - start:.2f} s, lambda {lam:.2g}")
     report.final_cost = cost
     report.seconds = time.perf_counter() - start
     return values, report

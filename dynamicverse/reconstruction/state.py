@@ -81,6 +81,9 @@ class ReconstructionState:
     """(D,) float64 per-point energy after non-rigid BA (high = unreliable)."""
     depth: np.ndarray | None = None
     """(T, H, W) float32 refined metric depth, 0 = invalid (stages 4-5; starts as the prior)."""
+    focal_observable: bool = True
+    """False once a stage found the focal length undetermined by the data (a camera that barely
+    rotates); later stages then keep it fixed."""
     timings: dict[str, float] = field(default_factory=dict)
     """Seconds spent in each stage, by stage name."""
     warnings: list[str] = field(default_factory=list)

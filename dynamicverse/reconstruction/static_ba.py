@@ -3,9 +3,9 @@
 Poses, static 3D points and the shared focal lengths are solved jointly: reprojection error
 of every visible observation of the static tracks, under a robust loss, plus the adaptive
 camera smoothness prior. Points start from the depth prior lifted with the stage-2 cameras
-(median over the track's observations). After the solve, points whose mean reprojection
-error exceeds ``outlier_threshold_px`` are removed and the rest re-solved; tracks too short
-for the joint solve are then triangulated with the cameras held fixed.
+(median over the track's observations). After the solve, observations reprojecting worse
+than ``outlier_threshold_px`` are removed (and tracks left with fewer than two) and the rest
+re-solved; tracks too short for the joint solve are then triangulated with the cameras fixed.
 """
 
 from __future__ import annotations
@@ -71,19 +71,24 @@ def initial_points(state: ReconstructionState, keep: np.ndarray, K: np.ndarray, 
     return points
 
 
-def _solve_points(state, config, K, cam2world, point_ids, points0, *, optimize_cameras: bool, device: str):
-    """Solve reprojection over the observations of ``point_ids``; returns (values, energies (P,))."""
+def _solve_points(state, config, K, cam2world, visible, point_ids, points0, *, optimize_cameras: bool, device: str):
+    """Solve reprojection over the observations ``visible`` (N, T) of ``point_ids``.
+
+    Returns ``(values, k, err)``: solved variables and, per observation, its track and its
+    reprojection error in pixels.
+    """
     T = state.num_frames
     P = len(point_ids)
     keep = np.zeros(len(state.tracks), bool)
     keep[point_ids] = True
-    k, t, uv = observations(state.tracks, keep)
+    k, t = np.nonzero(visible & keep[:, None])
+    uv = state.tracks.uv[k, t].astype(np.float64)
     row_of = np.full(len(state.tracks), -1)
     row_of[point_ids] = np.arange(P)
     p = row_of[k]
     problem = Problem({"pose": (T, "se3"), "point": (P, 3), "focal": (1, 2)}, device=device)
     problem.fix("pose", [0] if optimize_cameras else slice(None))
-    if not (optimize_cameras and config.optimize_focal):
+    if not (optimize_cameras and config.optimize_focal and state.focal_observable):
         problem.fix("focal", [0])
     problem.add(
         _reprojection, [("pose", t), ("point", p), ("focal", np.zeros(len(k), np.int64))],
@@ -92,11 +97,27 @@ def _solve_points(state, config, K, cam2world, point_ids, points0, *, optimize_c
     )
     if optimize_cameras:
         cameras.add_smoothness(problem, T, config.smoothness_weight)
+        cameras.add_focal_prior(problem, np.log([K[0, 0], K[1, 1]]), config.focal_prior_sigma)
     start = {"pose": cameras.pose_references(cam2world), "point": points0, "focal": np.log([[K[0, 0], K[1, 1]]])}
     values, _ = solve(problem, start, max_iterations=config.max_iterations, eliminate="point")
     err = np.linalg.norm(problem.residuals(values)[0].cpu().numpy(), axis=1)
-    energy = np.bincount(p, weights=err, minlength=P) / np.maximum(np.bincount(p, minlength=P), 1)
-    return values, energy
+    return values, k, t, err
+
+
+def _inliers(visible: np.ndarray, k: np.ndarray, t: np.ndarray, err: np.ndarray, threshold: float) -> np.ndarray:
+    """``visible`` with the observations whose reprojection error exceeds ``threshold`` removed."""
+    out = visible.copy()
+    bad = err > threshold
+    out[k[bad], t[bad]] = False
+    return out
+
+
+def _energy(ids: np.ndarray, k: np.ndarray, err: np.ndarray, inlier: np.ndarray) -> np.ndarray:
+    """Mean inlier reprojection error of each track in ``ids`` (pixels)."""
+    n = len(ids)
+    row = np.searchsorted(ids, k)
+    sums = np.bincount(row[inlier], weights=err[inlier], minlength=n)
+    return sums / np.maximum(np.bincount(row[inlier], minlength=n), 1)
 
 
 def run(state: ReconstructionState, config: StaticBAConfig, *, device: str = "cpu") -> None:
@@ -104,25 +125,36 @@ def run(state: ReconstructionState, config: StaticBAConfig, *, device: str = "cp
     start = time.perf_counter()
     static = np.ones(len(state.tracks), bool) if state.track_labels is None else state.track_labels == STATIC
     length = state.tracks.visible.sum(axis=1)
-    points0 = initial_points(state, static, state.K, state.cam2world)
-    usable = static & np.isfinite(points0[:, 0])
+    points = initial_points(state, static, state.K, state.cam2world)
+    usable = static & np.isfinite(points[:, 0])
     long_ids = np.flatnonzero(usable & (length >= config.min_track_length))
     short_ids = np.flatnonzero(usable & (length >= 2) & (length < config.min_track_length))
     K, cam2world = state.K.copy(), state.cam2world
-    energy = np.zeros(0)
-    for _ in range(2):  # solve, drop outliers, solve again
-        values, energy = _solve_points(state, config, K, cam2world, long_ids, points0[long_ids], optimize_cameras=True, device=device)
+    visible = state.tracks.visible
+    # Solve; remove observations reprojecting worse than the threshold and tracks left with
+    # fewer than two; solve again from there.
+    for attempt in range(2):
+        values, k, t, err = _solve_points(state, config, K, cam2world, visible, long_ids, points[long_ids],
+                                          optimize_cameras=True, device=device)
         cam2world = cameras.cam2world_of_references(values["pose"])
         K[0, 0], K[1, 1] = np.exp(values["focal"][0])
-        points0[long_ids] = values["point"]
-        inlier = energy <= config.outlier_threshold_px
-        if inlier.all():
-            break
-        long_ids, energy = long_ids[inlier], energy[inlier]
-    ids, pts, energies = [long_ids], [points0[long_ids]], [energy]
+        points[long_ids] = values["point"]
+        visible = _inliers(visible, k, t, err, config.outlier_threshold_px)
+        still = visible[long_ids].sum(axis=1) >= 2
+        if attempt == 0:
+            long_ids = long_ids[still]
+    inlier = err <= config.outlier_threshold_px
+    energy = _energy(long_ids, k, err, inlier) if len(k) else np.zeros(len(long_ids))
+    keep = still & (energy <= config.outlier_threshold_px)
+    ids, pts, energies = [long_ids[keep]], [points[long_ids[keep]]], [energy[keep]]
     if len(short_ids):
-        values, short_energy = _solve_points(state, config, K, cam2world, short_ids, points0[short_ids], optimize_cameras=False, device=device)
-        good = short_energy <= config.outlier_threshold_px
+        values, k, t, err = _solve_points(state, config, K, cam2world, visible, short_ids, points[short_ids],
+                                          optimize_cameras=False, device=device)
+        inlier = err <= config.outlier_threshold_px
+        short_energy = _energy(short_ids, k, err, inlier)
+        good = (np.bincount(np.searchsorted(short_ids, k[inlier]), minlength=len(short_ids)) >= 2) & (
+            short_energy <= config.outlier_threshold_px
+        )
         ids.append(short_ids[good]), pts.append(values["point"][good]), energies.append(short_energy[good])
     state.cam2world, state.K = cam2world, K
     state.static_track_index = np.concatenate(ids)
