@@ -368,7 +368,24 @@ def solve(
     ``eliminate`` names a variable whose rows no residual couples (BA points): it is removed
     by the Schur complement, leaving a small dense system in the other variables; otherwise
     (or if the rows turn out coupled) the whole system is solved by sparse LU.
+
+    Torch and BLAS run single-threaded during the solve: the batches and the reduced systems
+    are small, and on two cores their thread pools spin against each other (measured: a
+    140 x 140 dense solve took 40-200 ms with two OpenBLAS threads after torch had run, 0.4 ms
+    with one).
     """
+    from threadpoolctl import threadpool_limits
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with threadpool_limits(1):
+            return _solve(problem, values, max_iterations, ftol, initial_damping, eliminate)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _solve(problem, values, max_iterations, ftol, initial_damping, eliminate):
     start = time.perf_counter()
     values = {k: np.array(v, dtype=np.float64) for k, v in values.items()}
     r, J, w, cost = problem.linearize(values)
