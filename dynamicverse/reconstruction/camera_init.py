@@ -127,6 +127,13 @@ def pair_linearization(ref_a, pose_a, ref_b, pose_b, log_f, uv_a, d_a, uv_b, c):
     return r, (J_a, J_b, J_f)
 
 
+def max_rotation_deg(cam2world: np.ndarray) -> float:
+    """Largest rotation angle between any camera and the first, degrees."""
+    R0 = cam2world[0, :3, :3]
+    cos = (np.einsum("ij,tij->t", R0, cam2world[:, :3, :3]) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
+
+
 def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, device: str = "cpu") -> None:
     """Fill ``state.cam2world`` and refine ``state.K`` (fx, fy)."""
     start = time.perf_counter()
@@ -157,9 +164,12 @@ def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, 
     values, _ = solve(problem, start_values, max_iterations=config.max_iterations)
     if config.optimize_focal:
         std = marginal_std(problem, values, "focal", exclude=("focal_prior",))
+        turn = max_rotation_deg(cameras.cam2world_of_references(values["pose"]))
+        if turn < config.focal_min_rotation_deg:
+            std = np.full(2, np.inf)
         log_f, note = cameras.settle_focal(values["focal"][0], start_values["focal"][0], std, config.focal_observability_std)
         if note is not None:
-            warn(f"camera_init: {note} (data-only std of log focal: {std[0]:.3f}, {std[1]:.3f})")
+            warn(f"camera_init: {note} (camera turns {turn:.2f} deg; data-only std of log focal: {std[0]:.3f}, {std[1]:.3f})")
             state.focal_observable = False
             problem.fix("focal", [0])
             values, _ = solve(problem, {**values, "focal": log_f[None]}, max_iterations=config.max_iterations)

@@ -74,6 +74,10 @@ class CameraInitConfig:
     focal_observability_std: float = 0.05
     """If the data alone leave log focal more uncertain than this (marginal standard deviation),
     the focal length is declared unobservable: the input guess is kept and poses re-solved."""
+    focal_min_rotation_deg: float = 2.0
+    """Focal length is also declared unobservable when the camera turns less than this over the
+    video (largest rotation between any frame and the first): only rotation makes focal length
+    visible in the flow, and below this the estimate follows the prior's errors instead."""
     loss: str = "huber"
     """Robust loss of scipy.optimize.least_squares: "linear", "huber", "soft_l1", "cauchy"."""
     loss_scale_px: float = 2.0
@@ -185,6 +189,9 @@ class FlowRefineConfig:
     """Residual scale of the robust loss, pixels."""
     fb_threshold_px: float = 1.0
     """Confidence: forward-backward flow inconsistency above this rejects a sample, pixels."""
+    min_parallax_px: float = 1.0
+    """Confidence: samples whose induced flow changes by less than this per unit of log depth
+    (0.01 px for a 1 % depth change) carry no depth information and are left out, pixels."""
     agree_threshold_px: float = 3.0
     """Confidence: induced-minus-estimated flow above ``max(agree_threshold_px,
     agree_factor * median of the pair)`` rejects a sample, pixels."""
