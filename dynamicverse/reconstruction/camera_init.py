@@ -134,16 +134,11 @@ def max_rotation_deg(cam2world: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
 
 
-def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, device: str = "cpu") -> None:
-    """Fill ``state.cam2world`` and refine ``state.K`` (fx, fy)."""
-    start = time.perf_counter()
-
-    def warn(message: str) -> None:
-        state.warnings.append(message)
-        warnings.warn(message, stacklevel=3)
-
+def build_problem(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, device: str = "cpu", warn=None):
+    """The camera-initialisation problem and its start (PnP-chained poses, the focal guess)."""
+    warn = warn or (lambda message: None)
     uv, vis, depth = _static_tracks(state)
-    K = state.K.copy()
+    K = state.K
     init = chain_pnp(uv, vis, depth, K, warn)
     T = state.num_frames
     k, ta, tb = _pair_observations(uv, vis, depth, config.window, np.random.default_rng(seed))
@@ -161,6 +156,19 @@ def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, 
     cameras.add_smoothness(problem, T, config.smoothness_weight)
     cameras.add_focal_prior(problem, np.log([K[0, 0], K[1, 1]]), config.focal_prior_sigma)
     start_values = {"pose": cameras.pose_references(init), "focal": np.log([[K[0, 0], K[1, 1]]])}
+    return problem, start_values
+
+
+def run(state: ReconstructionState, config: CameraInitConfig, *, seed: int = 0, device: str = "cpu") -> None:
+    """Fill ``state.cam2world`` and refine ``state.K`` (fx, fy)."""
+    start = time.perf_counter()
+
+    def warn(message: str) -> None:
+        state.warnings.append(message)
+        warnings.warn(message, stacklevel=3)
+
+    problem, start_values = build_problem(state, config, seed=seed, device=device, warn=warn)
+    K = state.K.copy()
     values, _ = solve(problem, start_values, max_iterations=config.max_iterations)
     if config.optimize_focal:
         std = marginal_std(problem, values, "focal", exclude=("focal_prior",))

@@ -163,32 +163,42 @@ class Problem:
 
     # -- evaluation -----------------------------------------------------------------------
 
-    def _inputs(self, values: dict[str, torch.Tensor], block: _Block) -> tuple[list[torch.Tensor], tuple[int, ...]]:
-        """The per-element inputs of a block at zero perturbation, and which are differentiated."""
+    def _inputs(self, values: dict[str, torch.Tensor], block: _Block, deltas: dict[str, torch.Tensor] | None = None):
+        """The per-element inputs of a block and which of them are differentiated. Poses get
+        their reference rows and perturbation rows (zero unless ``deltas`` gives them)."""
         inputs, argnums = [], []
         for name, idx in block.args:
-            rows = values[name][torch.as_tensor(idx, device=self.device)]
+            index = torch.as_tensor(idx, device=self.device)
+            rows = values[name][index]
             if self.kinds[name] == "se3":
                 inputs.append(rows)
-                rows = torch.zeros(len(idx), 6, device=self.device, dtype=self.dtype)
+                rows = deltas[name][index] if deltas is not None else torch.zeros(len(idx), 6, device=self.device, dtype=self.dtype)
             argnums.append(len(inputs))
             inputs.append(rows)
         return inputs, tuple(argnums)
 
-    def residuals(self, values: dict[str, np.ndarray]) -> list[torch.Tensor]:
-        """Residuals of each block, (B, r) tensors, at ``values`` (name -> array)."""
-        vals = self._tensors(values)
+    def residual_tensors(self, values: dict[str, torch.Tensor], deltas: dict[str, torch.Tensor] | None = None) -> list[torch.Tensor]:
+        """Residuals of each block, (B, r) tensors, from tensor values (differentiable)."""
         out = []
         for b in self.blocks:
-            inputs, _ = self._inputs(vals, b)
+            inputs, _ = self._inputs(values, b, deltas)
             out.append(vmap(b.fn)(*inputs, *b.data))
         return out
+
+    def residuals(self, values: dict[str, np.ndarray]) -> list[torch.Tensor]:
+        """Residuals of each block, (B, r) tensors, at ``values`` (name -> array)."""
+        return self.residual_tensors(self._tensors(values))
+
+    def robust_cost_tensor(self, residuals: list[torch.Tensor]) -> torch.Tensor:
+        """Total robust cost of block residuals (differentiable)."""
+        return sum(robust_cost(r.square(), b.loss, b.scale) for r, b in zip(residuals, self.blocks))
 
     def _tensors(self, values: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(v, device=self.device, dtype=self.dtype) for k, v in values.items()}
 
     def cost(self, values: dict[str, np.ndarray]) -> float:
-        return float(sum(robust_cost(r.square(), b.loss, b.scale) for r, b in zip(self.residuals(values), self.blocks)))
+        """Total robust cost at ``values``."""
+        return float(self.robust_cost_tensor(self.residuals(values)))
 
     def linearize(self, values: dict[str, np.ndarray]) -> tuple[np.ndarray, scipy.sparse.csr_matrix, np.ndarray, float]:
         """``(r, J, w, cost)`` at ``values``: residuals, sparse Jacobian over free variables, IRLS weights."""

@@ -71,11 +71,11 @@ def initial_points(state: ReconstructionState, keep: np.ndarray, K: np.ndarray, 
     return points
 
 
-def _solve_points(state, config, K, cam2world, visible, point_ids, points0, *, optimize_cameras: bool, device: str):
-    """Solve reprojection over the observations ``visible`` (N, T) of ``point_ids``.
+def build_problem(state, config, K, cam2world, visible, point_ids, points0, *, optimize_cameras: bool, device: str = "cpu"):
+    """The static BA problem over the observations ``visible`` (N, T) of the tracks ``point_ids``.
 
-    Returns ``(values, k, err)``: solved variables and, per observation, its track and its
-    reprojection error in pixels.
+    Returns ``(problem, start values, k (O,), t (O,))`` with the track and frame of every
+    observation, in the order of the reprojection residuals.
     """
     T = state.num_frames
     P = len(point_ids)
@@ -99,6 +99,14 @@ def _solve_points(state, config, K, cam2world, visible, point_ids, points0, *, o
         cameras.add_smoothness(problem, T, config.smoothness_weight)
         cameras.add_focal_prior(problem, np.log([K[0, 0], K[1, 1]]), config.focal_prior_sigma)
     start = {"pose": cameras.pose_references(cam2world), "point": points0, "focal": np.log([[K[0, 0], K[1, 1]]])}
+    return problem, start, k, t
+
+
+def _solve_points(state, config, K, cam2world, visible, point_ids, points0, *, optimize_cameras: bool, device: str):
+    """Solve :func:`build_problem`; returns ``(values, k, t, err)`` with each observation's
+    track, frame and reprojection error in pixels."""
+    problem, start, k, t = build_problem(state, config, K, cam2world, visible, point_ids, points0,
+                                         optimize_cameras=optimize_cameras, device=device)
     values, _ = solve(problem, start, max_iterations=config.max_iterations, eliminate="point")
     err = np.linalg.norm(problem.residuals(values)[0].cpu().numpy(), axis=1)
     return values, k, t, err
