@@ -22,7 +22,10 @@ current depth before each of ``rounds`` solves:
    and inside the image; valid depth (> 0);
 2. forward-backward consistent: ``|F^{t->t'}(p) + F^{t'->t}(p + F^{t->t'}(p))| <=
    fb_threshold_px`` (backward flow sampled bilinearly) -- rejects occlusions and flow errors;
-3. the flow induced by the current depth agrees with the estimated flow:
+3. enough parallax: the induced flow moves by at least ``min_parallax_px`` per unit of log
+   depth (pairs of a rotating camera, points near the epipole and far points are left out:
+   there, flow noise would become large depth corrections);
+4. the flow induced by the current depth agrees with the estimated flow:
    ``|F_cam - F_est| <= max(agree_threshold_px, agree_factor * median over the pair's samples
    passing 1-2)`` -- rejects unmasked moving pixels; relative to the median so that a biased
    input depth (every residual large) still keeps the bulk of the static pixels.
@@ -194,6 +197,13 @@ def _confident(state, config, samples: _Samples, depth_t: np.ndarray, corr_t: np
         return idx, target
     d = d0[idx] * np.exp(corr_t[samples.v[idx], samples.u[idx]])
     flow, z2 = induced_flow(samples.uv[idx], d, state.K, R_rel, t_rel)
+    # parallax: change of the induced flow per unit of log depth (a 1 % depth change moves the
+    # flow by 1 % of this); without parallax the flow says nothing about depth
+    flow_far, _ = induced_flow(samples.uv[idx], d * np.exp(0.01), state.K, R_rel, t_rel)
+    keep = np.linalg.norm(flow_far - flow, axis=1) * 100 >= config.min_parallax_px
+    idx, target, flow, z2 = idx[keep], target[keep], flow[keep], z2[keep]
+    if len(idx) == 0:
+        return idx, target
     err = np.linalg.norm(samples.uv[idx] + flow - target, axis=1)
     err = np.where(z2 > 0, err, np.inf)
     limit = max(config.agree_threshold_px, config.agree_factor * float(np.median(err)))

@@ -1,0 +1,94 @@
+"""Stage 5 of dynamic bundle adjustment: sliding-window depth refinement with optical flow.
+
+A small synthetic scene (16 frames, 128 x 224) with ground-truth cameras and K and DIS flow
+("medium"). The input depth is the ground truth with a smooth per-frame scale error (10 %)
+and a low-frequency multiplicative distortion (8 %), as left by a monocular prior. Measured
+values are in docs/reconstruction.md ("Stage 5"); thresholds leave a margin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dynamicverse.models.base import FlowCache
+from dynamicverse.models.flow import DISFlow
+from dynamicverse.reconstruction import flow_refine
+from dynamicverse.reconstruction.config import FlowRefineConfig
+from dynamicverse.reconstruction.state import ReconstructionState, Tracks
+from dynamicverse.synthetic import make_scene
+from recon_helpers import ground_truth_video
+
+T, H, W = 16, 128, 224
+
+
+class _Setup:
+    def __init__(self, seed: int, motion: str):
+        scene = make_scene(seed, T, H, W, 3, camera_motion=motion)
+        self.rgb, self.depth, self.K, self.c2w, inst = ground_truth_video(scene)
+        self.dyn = inst > 0
+        rng = np.random.default_rng(seed)
+        a = np.convolve(rng.standard_normal(T + 8), np.ones(5) / 5, "same")[4:-4]
+        a = (a - a.mean()) / a.std()
+        yy, xx = np.mgrid[0:H, 0:W] / max(H, W)
+        low = np.stack([
+            0.08 * np.sin(2 * np.pi * (xx * rng.uniform(0.5, 1) + yy * rng.uniform(0.5, 1)) + rng.uniform(0, 6))
+            for _ in range(T)
+        ])
+        self.input = np.where(self.depth > 0, self.depth * np.exp(0.1 * a[:, None, None] + low), 0).astype(np.float32)
+        self.flow = FlowCache(DISFlow("medium"), self.rgb, max_entries=None)
+
+    def state(self) -> ReconstructionState:
+        st = ReconstructionState(
+            frames=self.rgb, depth_prior=self.input, K=self.K, tracks=Tracks(np.zeros((0, T, 2)), np.zeros((0, T), bool)),
+            flow=self.flow, cam2world=self.c2w, dynamic_mask=self.dyn,
+        )
+        st.depth = self.input.copy()
+        return st
+
+    def absrel(self, d: np.ndarray, region: np.ndarray) -> float:
+        ok = (self.depth > 0) & (d > 0) & region
+        return float(np.mean(np.abs(d[ok] - self.depth[ok]) / self.depth[ok]))
+
+
+@pytest.fixture(scope="module", params=[(1, "translation"), (0, "orbit")], ids=["translation", "orbit"])
+def refined(request):
+    s = _Setup(*request.param)
+    st = s.state()
+    flow_refine.run(st, FlowRefineConfig())
+    return s, st
+
+
+def test_reduces_static_absrel(refined):
+    s, st = refined
+    before, after = s.absrel(s.input, ~s.dyn), s.absrel(st.depth, ~s.dyn)
+    # measured: translation 0.092 -> 0.048, orbit 0.098 -> 0.053
+    assert after < 0.7 * before, (before, after)
+    assert st.timings["flow_refine"] > 0
+
+
+def test_leaves_dynamic_pixels_unchanged(refined):
+    s, st = refined
+    assert np.array_equal(st.depth[s.dyn], s.input[s.dyn])
+    assert np.all((st.depth > 0) == (s.input > 0))
+    assert st.depth.dtype == np.float32 and st.depth.shape == (T, H, W)
+
+
+def test_pure_rotation_keeps_depth():
+    """Without parallax the flow says nothing about depth: the correction stays ~0."""
+    s = _Setup(2, "rotation")
+    st = s.state()
+    flow_refine.run(st, FlowRefineConfig(max_iterations=10))
+    ratio = st.depth[s.input > 0] / s.input[s.input > 0]
+    assert np.abs(np.log(ratio)).max() < 0.2
+    assert abs(s.absrel(st.depth, ~s.dyn) - s.absrel(s.input, ~s.dyn)) < 0.02
+
+
+def test_helpers():
+    A = flow_refine.interpolation_matrix(11, 3)
+    assert np.allclose(A.sum(1), 1) and np.allclose(A[0], [1, 0, 0]) and np.allclose(A[5], [0, 1, 0]) and np.allclose(A[10], [0, 0, 1])
+    assert flow_refine.pairs_of(4, 5) == [(0, 1), (0, 2), (1, 0), (1, 2), (1, 3), (2, 0), (2, 1), (2, 3), (3, 1), (3, 2)]
+    K = np.array([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]])
+    uv = np.array([[50.0, 40.0], [60.0, 40.0]])
+    flow, z = flow_refine.induced_flow(uv, np.array([2.0, 4.0]), K, np.eye(3), np.array([0.2, 0, 0]))
+    assert np.allclose(flow, [[10.0, 0], [5.0, 0]]) and np.allclose(z, [2, 4])
