@@ -117,6 +117,9 @@ class NonRigidConfig:
     ``dynamicverse.reconstruction.nonrigid_ba`` and docs/reconstruction.md ("Stage 4").
     """
 
+    max_control_points: int = 256
+    """Most dynamic tracks used as control points (the longest, thinned evenly; 0 = all): the
+    ARAP coupling makes the solve grow fast with their number. Dense depth interpolates between them."""
     knn: int = 6
     """Neighbours per control point for the as-rigid-as-possible term (kNN in 3D at a
     reference frame, see :func:`dynamicverse.reconstruction.nonrigid_ba.arap_edges`)."""
