@@ -117,6 +117,10 @@ class NonRigidConfig:
     ``dynamicverse.reconstruction.nonrigid_ba`` and docs/reconstruction.md ("Stage 4").
     """
 
+    max_static_depth_error: float = 0.02
+    """Static points correct the prior's scale only if their triangulation determines depth
+    better than this relative error (reprojection error / (focal x parallax angle)); points seen
+    by a rotating or near-static camera do not, and the prior is kept there."""
     max_control_points: int = 256
     """Most dynamic tracks used as control points (the longest, thinned evenly; 0 = all): the
     ARAP coupling makes the solve grow fast with their number. Dense depth interpolates between them."""

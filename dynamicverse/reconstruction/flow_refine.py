@@ -220,8 +220,15 @@ def run(state: ReconstructionState, config: FlowRefineConfig, *, device: str = "
         raise ValueError("flow_refine needs state.cam2world (run the camera stages first)")
     T, H, W = state.depth_prior.shape
     depth_in = (state.depth if state.depth is not None else state.depth_prior).astype(np.float32)
+    skip = None
     if T < 2 or state.flow is None:
-        _warn(state, "flow_refine: fewer than 2 frames or no flow; depth left unchanged")
+        skip = "fewer than 2 frames or no flow"
+    elif not state.focal_observable:
+        # With focal length undetermined the camera translations carry a compensating scale
+        # error; the flow they induce is then inconsistent with metric depth.
+        skip = "focal length not determined by the data, so cameras and metric depth disagree in scale"
+    if skip is not None:
+        _warn(state, f"flow_refine: {skip}; depth left unchanged")
         state.depth = depth_in.copy()
         state.timings["flow_refine"] = time.perf_counter() - start
         return

@@ -113,13 +113,37 @@ def _project(points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray) ->
     return uv, z
 
 
-def static_scales(state: ReconstructionState) -> list[tuple[np.ndarray, np.ndarray]]:
+def triangulation_depth_error(state: ReconstructionState) -> np.ndarray:
+    """Expected relative depth error (M,) of each static point from its triangulation.
+
+    ``energy / (f * theta)``: the point's mean reprojection error in pixels over the focal
+    length times its parallax angle ``theta`` (radians; twice the largest angle between a
+    viewing ray and the mean ray over the frames where its track is visible). A point seen
+    only by a rotating or static camera has ``theta ~ 0`` and an unbounded error.
+    """
+    pts = np.asarray(state.static_points, np.float64)
+    vis = state.tracks.visible[np.asarray(state.static_track_index)]
+    centres = state.cam2world[:, :3, 3]
+    rays = pts[:, None, :] - centres[None]  # (M, T, 3)
+    rays /= np.linalg.norm(rays, axis=2, keepdims=True)
+    mean = np.where(vis[..., None], rays, 0).sum(1)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+    cos = np.clip(np.einsum("mtk,mk->mt", rays, mean), -1, 1)
+    theta = 2 * np.where(vis, np.arccos(cos), 0).max(axis=1)
+    energy = np.maximum(np.asarray(state.static_energy, np.float64), 0.1)
+    with np.errstate(divide="ignore"):
+        return energy / (state.K[0, 0] * theta)
+
+
+def static_scales(state: ReconstructionState, max_depth_error: float = np.inf) -> list[tuple[np.ndarray, np.ndarray]]:
     """Scale samples of the static points per frame.
 
     Each static point (``state.static_points``, world, metres) is projected into every frame t
     with the frozen cameras; it counts in frame t where its track is visible there (occlusion
     safe; every frame if ``static_track_index`` is None), it lands inside the image in front of
-    the camera, outside the dynamic mask and on a valid prior pixel.
+    the camera, outside the dynamic mask and on a valid prior pixel. Points whose
+    :func:`triangulation_depth_error` exceeds ``max_depth_error`` are left out: their depth says
+    less than the prior's.
 
     Returns:
         per frame t, ``(uv (n_t, 2) pixels, log(z / d_prior) (n_t,))``.
@@ -133,6 +157,9 @@ def static_scales(state: ReconstructionState) -> list[tuple[np.ndarray, np.ndarr
     vis = None
     if state.static_track_index is not None and len(state.static_track_index) == len(pts):
         vis = state.tracks.visible[np.asarray(state.static_track_index)]
+        if np.isfinite(max_depth_error) and state.static_energy is not None:
+            sure = triangulation_depth_error(state) <= max_depth_error
+            pts, vis = pts[sure], vis[sure]
     for t in range(T):
         uv, z = _project(pts, R[t], tw[t], state.K)
         ok = np.isfinite(uv).all(1) & (z > 0)
@@ -148,6 +175,20 @@ def static_scales(state: ReconstructionState) -> list[tuple[np.ndarray, np.ndarr
             good &= ~state.dynamic_mask[t, v, u]
         out[t] = (uv[good], np.log(z[good] / d[good]))
     return out
+
+
+def keep_prior_global_scale(samples: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Remove the video-wide median from per-frame static log-scale samples.
+
+    Bundle adjustment leaves the global scale free (it drifts along the gauge direction), while
+    a depth prior is metric on average and wrong mostly per frame. So the prior sets the
+    video's scale, and the static points correct only per-frame drift and spatial distortion.
+    """
+    values = [s for _, s in samples if len(s)]
+    if not values:
+        return samples
+    g = float(np.median(np.concatenate(values)))
+    return [(uv, s - g) for uv, s in samples]
 
 
 def arap_edges(X0: np.ndarray, vis: np.ndarray, knn: int, max_distance_factor: float) -> np.ndarray:
@@ -401,7 +442,7 @@ def run(state: ReconstructionState, config: NonRigidConfig, *, device: str = "cp
     if state.cam2world is None:
         raise ValueError("nonrigid_ba needs state.cam2world (run camera_init / static_ba first)")
     T, H, W = state.depth_prior.shape
-    static_samples = static_scales(state)
+    static_samples = keep_prior_global_scale(static_scales(state, config.max_static_depth_error))
     frame_scale = np.ones(T)
     if config.anchor_static_scale:
         for t, (_, s) in enumerate(static_samples):
