@@ -6,6 +6,7 @@ camera smoothness prior. Points start from the depth prior lifted with the stage
 (median over the track's observations). After the solve, observations reprojecting worse
 than ``outlier_threshold_px`` are removed (and tracks left with fewer than two) and the rest
 re-solved; tracks too short for the joint solve are then triangulated with the cameras fixed.
+Finally the solution is put back on the prior's metric scale (:func:`prior_scale_ratio`).
 """
 
 from __future__ import annotations
@@ -128,6 +129,25 @@ def _energy(ids: np.ndarray, k: np.ndarray, err: np.ndarray, inlier: np.ndarray)
     return sums / np.maximum(np.bincount(row[inlier], minlength=n), 1)
 
 
+def prior_scale_ratio(state, cam2world: np.ndarray, K: np.ndarray, ids: np.ndarray, points: np.ndarray) -> float:
+    """Median over all observations of the static points of (point depth / prior depth).
+
+    Bundle adjustment leaves the global scale free (a gauge direction along which the solve
+    drifts); dividing translations and points by this ratio puts the solution back on the depth
+    prior's metric scale, averaged over the video. 1 when nothing can be measured.
+    """
+    from dynamicverse.reconstruction.tracks_util import sample_nearest
+
+    k, t = np.nonzero(state.tracks.visible[ids])
+    if len(k) == 0:
+        return 1.0
+    R, tw = cameras.world2cam_of(cam2world)
+    z = np.einsum("oj,oj->o", R[t, 2], points[k]) + tw[t, 2]
+    d = sample_nearest(state.depth_prior, state.tracks.uv[ids[k], t].astype(np.float64), t).astype(np.float64)
+    good = (z > 0) & (d > 0)
+    return float(np.median(z[good] / d[good])) if good.any() else 1.0
+
+
 def run(state: ReconstructionState, config: StaticBAConfig, *, device: str = "cpu") -> None:
     """Refine ``state.cam2world`` and ``state.K``; fill the static point fields."""
     start = time.perf_counter()
@@ -164,8 +184,12 @@ def run(state: ReconstructionState, config: StaticBAConfig, *, device: str = "cp
             short_energy <= config.outlier_threshold_px
         )
         ids.append(short_ids[good]), pts.append(values["point"][good]), energies.append(short_energy[good])
+    ids, pts = np.concatenate(ids), np.concatenate(pts)
+    scale = prior_scale_ratio(state, cam2world, K, ids, pts)
+    cam2world = cam2world.copy()
+    cam2world[:, :3, 3] /= scale
     state.cam2world, state.K = cam2world, K
-    state.static_track_index = np.concatenate(ids)
-    state.static_points = np.concatenate(pts)
+    state.static_track_index = ids
+    state.static_points = pts / scale
     state.static_energy = np.concatenate(energies)
     state.timings["static_ba"] = time.perf_counter() - start
