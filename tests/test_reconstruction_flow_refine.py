@@ -55,7 +55,9 @@ class _Setup:
 def refined(request):
     s = _Setup(*request.param)
     st = s.state()
-    flow_refine.run(st, FlowRefineConfig())
+    # The stage alone on a prior with per-frame scale errors: lift the pipeline's guard against
+    # wholesale rescaling, which this scenario needs (tested separately below).
+    flow_refine.run(st, FlowRefineConfig(max_frame_correction=np.inf))
     return s, st
 
 
@@ -82,6 +84,17 @@ def test_pure_rotation_keeps_depth():
     ratio = st.depth[s.input > 0] / s.input[s.input > 0]
     assert np.abs(np.log(ratio)).max() < 0.2
     assert abs(s.absrel(st.depth, ~s.dyn) - s.absrel(s.input, ~s.dyn)) < 0.02
+
+
+def test_guard_refuses_wholesale_rescaling():
+    """With the default guard, frames whose correction would be a large rescale keep their input."""
+    s = _Setup(1, "translation")
+    st = s.state()
+    flow_refine.run(st, FlowRefineConfig(max_frame_correction=0.01))
+    refused = [w for w in st.warnings if "refused" in w]
+    assert refused and "keep their input depth" in refused[0]
+    unchanged = [t for t in range(T) if np.array_equal(st.depth[t], s.input[t])]
+    assert len(unchanged) > 0
 
 
 def test_helpers():

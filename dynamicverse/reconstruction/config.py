@@ -211,6 +211,9 @@ class FlowRefineConfig:
     parallax, at the input depth), per unit of log depth."""
     rounds: int = 2
     """Solve, recompute the confident samples with the refined depth, solve again (rounds)."""
+    max_frame_correction: float = 0.1
+    """A frame whose correction exceeds this in median absolute log depth keeps its input depth
+    (flow noise or camera errors, not refinement); log units."""
     max_iterations: int = 30
     """Most solver iterations per round."""
 

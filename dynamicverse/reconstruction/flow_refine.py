@@ -293,11 +293,21 @@ def run(state: ReconstructionState, config: FlowRefineConfig, *, device: str = "
         G = values["grid"]
     if used == 0:
         _warn(state, "flow_refine: no confidently static samples; depth left unchanged")
+    # Refuse corrections that rescale a frame wholesale: this stage refines, it does not
+    # re-estimate (large corrections came from flow noise or camera errors on the suite).
     out = depth_in.copy()
+    refused = []
     for t in range(T):
         static = depth_in[t] > 0
         if state.dynamic_mask is not None:
             static &= ~state.dynamic_mask[t]
-        out[t] = np.where(static, depth_in[t] * np.exp(correction(t)), depth_in[t])
+        corr = correction(t)
+        if static.any() and np.median(np.abs(corr[static])) > config.max_frame_correction:
+            refused.append(t)
+            continue
+        out[t] = np.where(static, depth_in[t] * np.exp(corr), depth_in[t])
+    if refused:
+        _warn(state, f"flow_refine: corrections of more than {config.max_frame_correction:.2f} (log depth, median) "
+                     f"refused in {len(refused)} frame(s) {refused[:8]}; those frames keep their input depth")
     state.depth = out.astype(np.float32)
     state.timings["flow_refine"] = time.perf_counter() - start
