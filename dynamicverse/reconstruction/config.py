@@ -103,6 +103,9 @@ class StaticBAConfig:
     outlier_threshold_px: float = 3.0
     """Observations reprojecting worse than this after the first solve are removed, and tracks
     left with fewer than two observations, pixels."""
+    max_points: int = 3000
+    """Most static tracks in the joint solve (the longest, thinned evenly); the others are
+    triangulated afterwards with the cameras fixed (0 = all)."""
     min_track_length: int = 5
     """Tracks seen in fewer frames are left out of the solve and triangulated afterwards."""
     max_iterations: int = 60

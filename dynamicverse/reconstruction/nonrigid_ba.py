@@ -39,7 +39,7 @@ from dynamicverse.reconstruction.cameras import world2cam_of
 from dynamicverse.reconstruction.config import NonRigidConfig
 from dynamicverse.reconstruction.solver import Problem, solve
 from dynamicverse.reconstruction.state import DYNAMIC, ReconstructionState
-from dynamicverse.reconstruction.tracks_util import sample_nearest
+from dynamicverse.reconstruction.tracks_util import sample_nearest, select_tracks
 
 __all__ = ["run", "arap_edges", "static_scales", "dense_depth", "scale_map"]
 
@@ -417,19 +417,6 @@ def dense_depth(state: ReconstructionState, config: NonRigidConfig, static_sampl
     return out
 
 
-def select_control_points(ids: np.ndarray, lengths: np.ndarray, limit: int) -> np.ndarray:
-    """At most ``limit`` of the dynamic tracks ``ids`` as control points: the ``2 limit`` longest,
-    thinned evenly in track order (trackers seed on grids, so this keeps spatial coverage).
-
-    The ARAP term couples neighbours across frames, so the solve's sparse factorisation grows
-    much faster than linearly in control points (300 tracks x 50 frames: 14 s; 1000: minutes).
-    """
-    if limit <= 0 or len(ids) <= limit:
-        return ids
-    longest = np.sort(ids[np.argsort(-lengths[ids], kind="stable")[: 2 * limit]])
-    return longest[np.linspace(0, len(longest) - 1, limit).round().astype(int)]
-
-
 def run(state: ReconstructionState, config: NonRigidConfig, *, device: str = "cpu") -> None:
     """Stage 4: fill ``state.dynamic_points`` (D, T, 3), ``dynamic_track_index`` (D,),
     ``dynamic_energy`` (D,) and ``state.depth`` (T, H, W); cameras and K unchanged.
@@ -451,7 +438,7 @@ def run(state: ReconstructionState, config: NonRigidConfig, *, device: str = "cp
     dyn_ids = np.zeros(0, np.int64)
     if state.track_labels is not None:
         dyn_ids = np.flatnonzero((state.track_labels == DYNAMIC) & (state.tracks.visible.sum(1) > 0))
-    dyn_ids = select_control_points(dyn_ids, state.tracks.visible.sum(1), config.max_control_points)
+    dyn_ids = select_tracks(dyn_ids, state.tracks.visible.sum(1), config.max_control_points)
     dyn_samples = [(np.zeros((0, 2)), np.zeros(0)) for _ in range(T)]
     state.dynamic_points = np.zeros((0, T, 3))
     state.dynamic_track_index = np.zeros(0, np.int64)

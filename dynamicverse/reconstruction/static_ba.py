@@ -20,7 +20,7 @@ from dynamicverse.reconstruction import cameras
 from dynamicverse.reconstruction.config import StaticBAConfig
 from dynamicverse.reconstruction.solver import Problem, solve, to_camera
 from dynamicverse.reconstruction.state import STATIC, ReconstructionState
-from dynamicverse.reconstruction.tracks_util import lift_observations, observations
+from dynamicverse.reconstruction.tracks_util import lift_observations, observations, select_tracks
 
 
 def _reprojection(ref, pose, point, log_f, uv, c):
@@ -155,8 +155,11 @@ def run(state: ReconstructionState, config: StaticBAConfig, *, device: str = "cp
     length = state.tracks.visible.sum(axis=1)
     points = initial_points(state, static, state.K, state.cam2world)
     usable = static & np.isfinite(points[:, 0])
-    long_ids = np.flatnonzero(usable & (length >= config.min_track_length))
-    short_ids = np.flatnonzero(usable & (length >= 2) & (length < config.min_track_length))
+    candidates = np.flatnonzero(usable & (length >= config.min_track_length))
+    long_ids = select_tracks(candidates, length, config.max_points)
+    # Short tracks, and long ones beyond ``max_points``, are triangulated with the cameras fixed.
+    rest = np.setdiff1d(candidates, long_ids)
+    short_ids = np.union1d(np.flatnonzero(usable & (length >= 2) & (length < config.min_track_length)), rest)
     K, cam2world = state.K.copy(), state.cam2world
     visible = state.tracks.visible
     # Solve; remove observations reprojecting worse than the threshold and tracks left with

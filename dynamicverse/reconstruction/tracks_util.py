@@ -38,3 +38,16 @@ def lift_observations(state, k: np.ndarray, t: np.ndarray, uv: np.ndarray, K: np
     world = np.einsum("oij,oj->oi", cam2world[t, :3, :3], cam) + cam2world[t, :3, 3]
     world[d <= 0] = np.nan
     return world
+
+
+def select_tracks(ids: np.ndarray, lengths: np.ndarray, limit: int) -> np.ndarray:
+    """At most ``limit`` of the tracks ``ids``: the ``2 limit`` longest, thinned evenly in track
+    order (trackers seed on grids, so this keeps spatial coverage); all of them if ``limit`` <= 0.
+
+    Bounds the cost of the joint solves, which grows faster than linearly in the number of
+    points (through the Schur complement, or the ARAP coupling of the non-rigid stage).
+    """
+    if limit <= 0 or len(ids) <= limit:
+        return ids
+    longest = np.sort(ids[np.argsort(-lengths[ids], kind="stable")[: 2 * limit]])
+    return longest[np.linspace(0, len(longest) - 1, limit).round().astype(int)]
