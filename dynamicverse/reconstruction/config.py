@@ -103,7 +103,7 @@ class StaticBAConfig:
     outlier_threshold_px: float = 3.0
     """Observations reprojecting worse than this after the first solve are removed, and tracks
     left with fewer than two observations, pixels."""
-    max_points: int = 3000
+    max_points: int = 1500
     """Most static tracks in the joint solve (the longest, thinned evenly); the others are
     triangulated afterwards with the cameras fixed (0 = all)."""
     min_track_length: int = 5
@@ -124,7 +124,7 @@ class NonRigidConfig:
     """Static points correct the prior's scale only if their triangulation determines depth
     better than this relative error (reprojection error / (focal x parallax angle)); points seen
     by a rotating or near-static camera do not, and the prior is kept there."""
-    max_control_points: int = 256
+    max_control_points: int = 128
     """Most dynamic tracks used as control points (the longest, thinned evenly; 0 = all): the
     ARAP coupling makes the solve grow fast with their number. Dense depth interpolates between them."""
     knn: int = 6

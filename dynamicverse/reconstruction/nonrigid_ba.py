@@ -323,7 +323,7 @@ def _solve_dynamic(state, config: NonRigidConfig, dyn_ids: np.ndarray, frame_sca
             [("point", row[a, at]), ("point", row[b, at]), ("point", row[a, at + 1]), ("point", row[b, at + 1])],
             loss=config.prior_loss, scale=config.arap_weight * config.arap_loss_scale, name="arap",
         )
-    values, report = solve(problem, {"point": X0[kk, tt]}, max_iterations=config.max_iterations)
+    values, report = solve(problem, {"point": X0[kk, tt]}, max_iterations=config.max_iterations, linear_solver="cg")
 
     # energy per control point
     res = {b.name: r.detach().cpu().numpy() for b, r in zip(problem.blocks, problem.residuals(values))}

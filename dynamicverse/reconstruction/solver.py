@@ -359,6 +359,16 @@ def _sparse_solve(H: scipy.sparse.csc_matrix, g: np.ndarray) -> np.ndarray:
     return -scipy.sparse.linalg.spsolve(H.tocsc(), g, permc_spec="COLAMD")
 
 
+def _cg_solve(H: scipy.sparse.csc_matrix, g: np.ndarray) -> np.ndarray:
+    """Inexact step by Jacobi-preconditioned conjugate gradients (for problems whose sparse LU
+    fills in badly, such as the ARAP-coupled non-rigid points)."""
+    H = H.tocsr()
+    inv_diag = 1.0 / np.maximum(H.diagonal(), 1e-12)
+    M = scipy.sparse.linalg.LinearOperator(H.shape, matvec=lambda v: inv_diag * v)
+    dx, _ = scipy.sparse.linalg.cg(H, -g, rtol=1e-6, maxiter=500, M=M)
+    return dx
+
+
 def solve(
     problem: Problem,
     values: dict[str, np.ndarray],
@@ -367,6 +377,7 @@ def solve(
     ftol: float = 1e-4,
     initial_damping: float = 1e-4,
     eliminate: str | None = None,
+    linear_solver: str = "lu",
 ) -> tuple[dict[str, np.ndarray], SolveReport]:
     """Minimise ``problem`` from ``values`` (name -> array; poses as (T, 12) references) by
     Levenberg-Marquardt with IRLS robust weights.
@@ -377,7 +388,8 @@ def solve(
 
     ``eliminate`` names a variable whose rows no residual couples (BA points): it is removed
     by the Schur complement, leaving a small dense system in the other variables; otherwise
-    (or if the rows turn out coupled) the whole system is solved by sparse LU.
+    (or if the rows turn out coupled) the whole system is solved by sparse LU, or by
+    preconditioned conjugate gradients with ``linear_solver="cg"`` (large, badly filling systems).
 
     Torch and BLAS run single-threaded during the solve: the batches and the reduced systems
     are small, and on two cores their thread pools spin against each other (measured: a
@@ -390,12 +402,15 @@ def solve(
     torch.set_num_threads(1)
     try:
         with threadpool_limits(1):
-            return _solve(problem, values, max_iterations, ftol, initial_damping, eliminate)
+            return _solve(problem, values, max_iterations, ftol, initial_damping, eliminate, linear_solver)
     finally:
         torch.set_num_threads(threads)
 
 
-def _solve(problem, values, max_iterations, ftol, initial_damping, eliminate):
+def _solve(problem, values, max_iterations, ftol, initial_damping, eliminate, linear_solver):
+    if linear_solver not in ("lu", "cg"):
+        raise ValueError(f"linear_solver must be 'lu' or 'cg', got {linear_solver!r}")
+    fallback = _cg_solve if linear_solver == "cg" else _sparse_solve
     start = time.perf_counter()
     values = {k: np.array(v, dtype=np.float64) for k, v in values.items()}
     r, J, w, cost = problem.linearize(values)
@@ -413,7 +428,7 @@ def _solve(problem, values, max_iterations, ftol, initial_damping, eliminate):
             damped = (H + scipy.sparse.diags(lam * diag)).tocsc()
             dx = schur(damped, g) if schur is not None else None
             if dx is None:
-                dx = _sparse_solve(damped, g)
+                dx = fallback(damped, g)
             if np.all(np.isfinite(dx)):
                 trial = problem.step(values, dx)
                 new_cost = problem.cost(trial)
