@@ -30,6 +30,7 @@ from dynamicverse.reconstruction.config import ReconstructionConfig
 from dynamicverse.reconstruction.solver import retract_poses, solve
 from dynamicverse.reconstruction.state import STATIC
 from dynamicverse.reconstruction.suite import SuiteCase, build_case, evaluate
+from dynamicverse.reconstruction.tracks_util import select_tracks
 
 
 def adam_solve(problem, values: dict, steps: int, lr: float = 1e-2) -> tuple[dict, float]:
@@ -98,6 +99,7 @@ def compare_solvers(data, result_config):
     length = state.tracks.visible.sum(1)
     points = static_ba.initial_points(state, static, state.K, state.cam2world)
     ids = np.flatnonzero(static & np.isfinite(points[:, 0]) & (length >= result_config.static_ba.min_track_length))
+    ids = select_tracks(ids, length, result_config.static_ba.max_points)  # the joint solve's points, as in the pipeline
     problem, start, _, _ = static_ba.build_problem(state, result_config.static_ba, state.K, state.cam2world,
                                                     state.tracks.visible, ids, points[ids], optimize_cameras=True)
     t = time.perf_counter()
