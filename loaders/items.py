@@ -8,7 +8,7 @@ key                 shape / type         meaning
 ``scene_id``        str                  scene id
 ``frame_index``     (T,) int64           frame indices in the scene
 ``timestamp``       (T,) float64         seconds since the scene's first frame
-``rgb``             (T, 3, H, W) uint8   RGB
+``rgb``             (T, 3, H, W) uint8   RGB (channels_last memory format)
 ``depth``           (T, H, W) float32    metric z-depth, metres, 0 = invalid
 ``depth_confidence`` (T, H, W) float32   confidence in [0, 1]
 ``K``               (T, 3, 3) float32    intrinsics, pixels            (modality ``camera``)
@@ -132,11 +132,9 @@ def build_item(
         "timestamp": torch.as_tensor(timestamp, dtype=torch.float64),
     }
     if "rgb" in decoded:
-        frames = decoded["rgb"]
-        rgb = np.empty((len(frames), 3, info.height, info.width), dtype=np.uint8)
-        for t, image in enumerate(frames):
-            rgb[t] = image.transpose(2, 0, 1)
-        item["rgb"] = torch.from_numpy(rgb)
+        # (T, H, W, 3) in memory, viewed as (T, 3, H, W): torch's channels_last layout, which
+        # saves a strided copy per frame; torch.stack / .contiguous() give the classic layout.
+        item["rgb"] = torch.from_numpy(np.stack(decoded["rgb"])).permute(0, 3, 1, 2)
     for name in OPTIONAL_FRAME_FIELDS:
         if name in decoded and name in modalities:
             stacked = np.stack(decoded[name])
