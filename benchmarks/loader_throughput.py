@@ -26,7 +26,7 @@ import torch
 
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.io import codecs
-from dynamicverse.loaders import ClipDataset, collate
+from dynamicverse.loaders import ClipDataset
 from dynamicverse.schemas import Scene
 from dynamicverse.synthetic import make_scene
 
@@ -112,7 +112,8 @@ def main() -> None:
 
     def run_loader(workers: int):
         def go():
-            loader = torch.utils.data.DataLoader(clips, batch_size=1, num_workers=workers, collate_fn=collate)
+            # Items, not batches, like the two baselines (batch_size=None: no collate copy).
+            loader = torch.utils.data.DataLoader(clips, batch_size=None, num_workers=workers)
             for _ in loader:
                 pass
         return go
