@@ -117,7 +117,9 @@ def _dataset_scene(path: str, scene_id: str | None, field: str):
     return ds.scene(scene_id)
 
 
-def _load_depth(path: str, png_scale: float, field: str, scene_id: str | None = None):
+def load_depth_video(path: str, png_scale: float, field: str, scene_id: str | None = None):
+    """(T, H, W) float64 depth in metres from a dataset, an .npz/.npy/.png/.dpt file or a folder
+    of per-frame files (see the module docstring); PNG values are divided by ``png_scale``."""
     import numpy as np
 
     from dynamicverse.errors import EvaluationError, FormatError
@@ -208,8 +210,8 @@ def _run_depth(args) -> dict:
         overrides["clip"] = (protocol.clip[0], args.max_depth)
     protocol = dataclasses.replace(protocol, **overrides)
     scale = args.png_scale or PNG_SCALES.get(args.protocol, 1000.0)
-    pred = _load_depth(args.pred, scale, "pred", args.scene)
-    gt = _load_depth(args.gt, scale, "gt", args.scene)
+    pred = load_depth_video(args.pred, scale, "pred", args.scene)
+    gt = load_depth_video(args.gt, scale, "gt", args.scene)
     if pred.shape[1:] != gt.shape[1:]:
         print(f"note: resizing prediction {pred.shape[1:]} to ground truth {gt.shape[1:]}", file=sys.stderr)
         pred = _resize_video(pred, gt.shape[1:])

@@ -20,7 +20,7 @@ from dynamicverse.reconstruction import cameras
 from dynamicverse.reconstruction.config import StaticBAConfig
 from dynamicverse.reconstruction.solver import Problem, solve, to_camera
 from dynamicverse.reconstruction.state import STATIC, ReconstructionState
-from dynamicverse.reconstruction.tracks_util import lift_observations, observations, select_tracks
+from dynamicverse.reconstruction.tracks_util import lift_observations, observations, sample_nearest, select_tracks
 
 
 def _reprojection(ref, pose, point, log_f, uv, c):
@@ -136,8 +136,6 @@ def prior_scale_ratio(state, cam2world: np.ndarray, K: np.ndarray, ids: np.ndarr
     drifts); dividing translations and points by this ratio puts the solution back on the depth
     prior's metric scale, averaged over the video. 1 when nothing can be measured.
     """
-    from dynamicverse.reconstruction.tracks_util import sample_nearest
-
     k, t = np.nonzero(state.tracks.visible[ids])
     if len(k) == 0:
         return 1.0
