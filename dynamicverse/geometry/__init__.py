@@ -1,44 +1,53 @@
-"""Geometry core: cameras, rigid transforms, Lie groups and alignment (OpenCV convention, metres)."""
+"""Geometry core: cameras, rigid transforms, Lie groups and alignment (OpenCV convention, metres).
 
-from dynamicverse.geometry.camera import depth_to_pointmap, pixel_grid, pointmap_to_depth, project, unproject
-from dynamicverse.geometry.transforms import invert_rigid, transform_points
-from dynamicverse.geometry.alignment import (
-    Alignment,
-    DegenerateAlignmentWarning,
-    DepthAlignment,
-    align_depth,
-    umeyama_alignment,
-)
-from dynamicverse.geometry.conventions import (
-    blender_to_opencv_cam2world,
-    cam2world_to_world2cam,
-    ned_to_opencv_cam2world,
-    normalized_intrinsics_to_pixels,
-    opencv_to_opengl_cam2world,
-    opencv_to_pytorch3d,
-    opengl_to_opencv_cam2world,
-    pixel_intrinsics_to_normalized,
-    pytorch3d_to_opencv,
-    world2cam_to_cam2world,
-)
-from dynamicverse.geometry.lie import (
-    compose,
-    invert,
-    se3_exp,
-    se3_log,
-    sim3_exp,
-    sim3_log,
-    so3_exp,
-    so3_hat,
-    so3_log,
-    so3_vee,
-)
-from dynamicverse.geometry.rotations import (
-    matrix_to_quaternion_wxyz,
-    quaternion_multiply_wxyz,
-    quaternion_wxyz_to_matrix,
-    standardize_quaternion_wxyz,
-)
+The functions take and return torch tensors (:mod:`dynamicverse.geometry.numpy_api` calls
+them on numpy arrays). Names load on first use, so ``import dynamicverse.geometry.<module>``
+of a torch-free module (``numpy_api``) does not import torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_LAZY = {
+    "depth_to_pointmap": "dynamicverse.geometry.camera",
+    "pixel_grid": "dynamicverse.geometry.camera",
+    "pointmap_to_depth": "dynamicverse.geometry.camera",
+    "project": "dynamicverse.geometry.camera",
+    "unproject": "dynamicverse.geometry.camera",
+    "invert_rigid": "dynamicverse.geometry.transforms",
+    "transform_points": "dynamicverse.geometry.transforms",
+    "Alignment": "dynamicverse.geometry.alignment",
+    "DegenerateAlignmentWarning": "dynamicverse.geometry.alignment",
+    "DepthAlignment": "dynamicverse.geometry.alignment",
+    "align_depth": "dynamicverse.geometry.alignment",
+    "umeyama_alignment": "dynamicverse.geometry.alignment",
+    "blender_to_opencv_cam2world": "dynamicverse.geometry.conventions",
+    "cam2world_to_world2cam": "dynamicverse.geometry.conventions",
+    "ned_to_opencv_cam2world": "dynamicverse.geometry.conventions",
+    "normalized_intrinsics_to_pixels": "dynamicverse.geometry.conventions",
+    "opencv_to_opengl_cam2world": "dynamicverse.geometry.conventions",
+    "opencv_to_pytorch3d": "dynamicverse.geometry.conventions",
+    "opengl_to_opencv_cam2world": "dynamicverse.geometry.conventions",
+    "pixel_intrinsics_to_normalized": "dynamicverse.geometry.conventions",
+    "pytorch3d_to_opencv": "dynamicverse.geometry.conventions",
+    "world2cam_to_cam2world": "dynamicverse.geometry.conventions",
+    "compose": "dynamicverse.geometry.lie",
+    "invert": "dynamicverse.geometry.lie",
+    "se3_exp": "dynamicverse.geometry.lie",
+    "se3_log": "dynamicverse.geometry.lie",
+    "sim3_exp": "dynamicverse.geometry.lie",
+    "sim3_log": "dynamicverse.geometry.lie",
+    "so3_exp": "dynamicverse.geometry.lie",
+    "so3_hat": "dynamicverse.geometry.lie",
+    "so3_log": "dynamicverse.geometry.lie",
+    "so3_vee": "dynamicverse.geometry.lie",
+    "matrix_to_quaternion_wxyz": "dynamicverse.geometry.rotations",
+    "quaternion_multiply_wxyz": "dynamicverse.geometry.rotations",
+    "quaternion_wxyz_to_matrix": "dynamicverse.geometry.rotations",
+    "standardize_quaternion_wxyz": "dynamicverse.geometry.rotations",
+}
 
 __all__ = [
     "depth_to_pointmap",
@@ -82,3 +91,12 @@ __all__ = [
     "quaternion_wxyz_to_matrix",
     "standardize_quaternion_wxyz",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dynamicverse.geometry' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

@@ -35,7 +35,7 @@ from dynamicverse.errors import CatalogError, DatasetExistsError, SchemaError
 from dynamicverse.io import layout
 from dynamicverse.io.atomic import write_bytes_atomic, write_parquet_atomic
 from dynamicverse.pipeline.cache import STATE_DIR, SceneCache, source_key, stage_keys
-from dynamicverse.pipeline.stages import EXCLUDED
+from dynamicverse.pipeline.artefacts import EXCLUDED
 
 #: Executors of :func:`build`.
 EXECUTORS = ("local", "ray")

@@ -40,16 +40,8 @@ import numpy as np
 from dynamicverse.builders.base import SourceScene
 from dynamicverse.errors import BuilderError, SchemaError
 from dynamicverse.io.writer import DEFAULT_MAX_SHARD_BYTES
+from dynamicverse.pipeline.artefacts import EXCLUDED, SCENE, SOURCE  # noqa: F401  (re-exported until the stages move)
 from dynamicverse.reconstruction.config import ReconstructionConfig
-
-#: Input name of the source scene (its facts and per-frame loaders).
-SOURCE = "source"
-#: Output of the last stage: the :class:`~dynamicverse.schemas.Scene` to write.
-SCENE = "scene"
-#: An artefact a stage returns (a non-empty list of reasons) to leave the scene out of the
-#: dataset: the runner stops the scene there and records it in ``excluded.parquet``.
-EXCLUDED = "excluded"
-
 
 @runtime_checkable
 class Stage(Protocol):
