@@ -10,7 +10,7 @@ from dynamicverse import open_dataset, write_dataset
 from dynamicverse.errors import CatalogError, DatasetExistsError, SchemaError, ShardError
 from dynamicverse.io.validate import validate_dataset
 from dynamicverse.io.writer import ShardWriter
-from dynamicverse.pipeline.runner import build, merge, partition
+from dynamicverse.pipeline.building import build, merge, partition
 from pipeline_helpers import SMALL, dataset_files
 
 OPTIONS = {"scenes": 5, **SMALL}

@@ -2,7 +2,7 @@
 
 import pytest
 
-from dynamicverse.pipeline.runner import build
+from dynamicverse.pipeline.building import build
 from pipeline_helpers import SMALL, STAGES, counts, dataset_files
 
 ray = pytest.importorskip("ray")

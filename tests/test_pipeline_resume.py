@@ -8,7 +8,7 @@ import time
 
 from dynamicverse import open_dataset
 from dynamicverse.io.validate import validate_dataset
-from dynamicverse.pipeline.runner import build
+from dynamicverse.pipeline.building import build
 from pipeline_helpers import SMALL, dataset_files
 
 OPTIONS = {"scenes": 12, **SMALL}

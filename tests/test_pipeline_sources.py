@@ -11,7 +11,7 @@ from dynamicverse import open_dataset
 from dynamicverse.builders import get_builder
 from dynamicverse.io.validate import validate_dataset
 from dynamicverse.loaders import FrameDataset
-from dynamicverse.pipeline.runner import build
+from dynamicverse.pipeline.building import build
 from source_fixtures import write_source_fixture
 
 #: The fixtures' frames are 48x64: a finer tracker grid gives the reconstruction enough tracks,

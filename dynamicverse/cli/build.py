@@ -73,7 +73,7 @@ def run(args) -> int:
     missing = [flag for flag, value in (("SOURCE", args.source), ("--root", args.root), ("--out", args.out)) if not value]
     if missing:
         args.parser.error(f"{', '.join(missing)} required (or --list)")
-    from dynamicverse.pipeline.runner import build
+    from dynamicverse.pipeline.building import build
 
     report = build(
         args.source, args.root, args.out, config=args.config, workers=args.workers, executor=args.executor,

@@ -11,7 +11,7 @@ def add_parser(subparsers) -> None:
 
 
 def run(args) -> int:
-    from dynamicverse.pipeline.runner import merge
+    from dynamicverse.pipeline.building import merge
 
     report = merge(args.inputs, args.out)
     print(report.summary())

@@ -13,9 +13,9 @@ import importlib
 from typing import Any
 
 _LAZY = {
-    "build": "dynamicverse.pipeline.runner",
-    "merge": "dynamicverse.pipeline.runner",
-    "BuildReport": "dynamicverse.pipeline.runner",
+    "build": "dynamicverse.pipeline.building",
+    "merge": "dynamicverse.pipeline.building",
+    "BuildReport": "dynamicverse.pipeline.building",
     "PipelineConfig": "dynamicverse.pipeline.config",
     "ConfigError": "dynamicverse.pipeline.config",
     "default_graph": "dynamicverse.pipeline.stages",
