@@ -28,14 +28,15 @@ import numpy as np
 
 from dynamicverse.errors import BuilderError
 
-#: Kinds of ground truth a source may provide (``Builder.provides``; ``dynamicverse build --list``).
+#: Kinds of ground truth a source may provide (``Builder.provides``; ``dynamicverse build --list``),
+#: named like the schema's modalities and fields (and provenance's ``modality_sources`` keys).
 GROUND_TRUTH_KINDS = (
     "depth",  # metric z-depth per frame
-    "intrinsics",  # K per frame
-    "cameras",  # cam2world per frame
-    "instance_masks",  # per-frame instance ids
-    "categories",  # a category name per instance
-    "dynamic_masks",  # per-frame moving-pixel masks
+    "K",  # intrinsics per frame
+    "cam2world",  # camera poses per frame
+    "instance_mask",  # per-frame instance ids
+    "objects.categories",  # a category name per instance
+    "dynamic_mask",  # per-frame moving-pixel masks
     "flow",  # optical flow (read by the source module; not stored in shards)
 )
 

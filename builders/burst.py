@@ -128,7 +128,7 @@ class BurstBuilder(AnnotationFileBuilder):
     name = "burst"
     description = "BURST: TAO videos (7 source datasets) with per-track RLE masks on annotated frames, 482 LVIS categories"
     license = "MIT (BURST annotations); frames: TAO source datasets' terms (research use)"
-    provides = frozenset({"instance_masks", "categories"})
+    provides = frozenset({"instance_mask", "objects.categories"})
     option_defaults = {"split": "val", "annotations": None, "frames": None, "annotated_only": False, "fps": None}
 
     def default_annotation_paths(self) -> list[Path]:

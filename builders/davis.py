@@ -93,7 +93,7 @@ class DavisBuilder(PaletteVideoBuilder):
     name = "davis"
     description = "DAVIS 2016/2017: real videos (24 fps) with moving-object masks; palette instance ids or binary foreground"
     license = "DAVIS terms of use (CC BY 4.0 for DAVIS-owned sequences, others per SOURCES.md; research use)"
-    provides = frozenset({"instance_masks", "categories"})
+    provides = frozenset({"instance_mask", "objects.categories"})
     option_defaults = {"version": "2017", "split": None, "resolution": "480p", "fps": 24.0}
     objects_dynamic = True
 

@@ -27,7 +27,7 @@ Conversions:
 Licence: CC BY-NC 4.0 (the dynamic_stereo repository: "licensed under CC-BY-NC"; the data is
 released for non-commercial research after accepting its licence agreement).
 
-Provides: depth, intrinsics, cameras.
+Provides: depth, K, cam2world.
 
 Options:
     splits: split folders to read (default: every folder under ``root`` holding an annotation file).
@@ -196,7 +196,7 @@ class DynamicReplicaBuilder(Builder):
     name = "dynamic_replica"
     description = "Dynamic Replica: rendered stereo videos of moving humans and animals with depth and cameras"
     license = "CC-BY-NC-4.0"
-    provides = frozenset({"depth", "intrinsics", "cameras"})
+    provides = frozenset({"depth", "K", "cam2world"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

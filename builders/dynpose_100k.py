@@ -27,7 +27,7 @@ The camera files are pickles: read only files you trust.
 Licence: NVIDIA's dataset licence (``LICENSE.md`` of the release, "other" on Hugging Face);
 the Panda-70M videos keep their own terms.
 
-Provides: intrinsics, cameras (estimates; no depth).
+Provides: K, cam2world (estimates; no depth).
 
 Options:
     fps: frame rate of the extracted frames (default 12, the extraction script's).
@@ -93,7 +93,7 @@ class DynPose100KBuilder(Builder):
     name = "dynpose_100k"
     description = "DynPose-100K: dynamic Internet videos with estimated camera intrinsics and poses"
     license = "NVIDIA dataset licence (LICENSE.md of the release); videos under Panda-70M terms"
-    provides = frozenset({"intrinsics", "cameras"})
+    provides = frozenset({"K", "cam2world"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

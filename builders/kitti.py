@@ -103,7 +103,7 @@ class KittiBuilder(Builder):
     name = "kitti"
     description = "KITTI: driving video with LiDAR depth (depth benchmark) or poses (odometry)"
     license = "CC-BY-NC-SA-3.0"
-    provides = frozenset({"depth", "intrinsics", "cameras"})
+    provides = frozenset({"depth", "K", "cam2world"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

@@ -40,7 +40,7 @@ class MoseBuilder(PaletteVideoBuilder):
     name = "mose"
     description = "MOSE: complex-scene real videos, palette instance masks (every frame in train)"
     license = "CC-BY-NC-SA-4.0"
-    provides = frozenset({"instance_masks", "categories"})
+    provides = frozenset({"instance_mask", "objects.categories"})
     option_defaults = {"split": "train", "fps": 6.0}
 
     def __init__(self, root, **options) -> None:

@@ -25,7 +25,7 @@ left-handed):
 Reading ``.exr`` needs the ``OpenEXR`` package (``pip install OpenEXR``; OpenCV's wheels ship
 without EXR support). Licence: MVS-Synth terms (GTA V captures, for non-commercial research).
 
-Provides: depth, intrinsics, cameras.
+Provides: depth, K, cam2world.
 
 Options:
     resolution: which ``GTAV_<res>`` release to read, e.g. ``"720"`` (required when several
@@ -118,7 +118,7 @@ class MVSSynthBuilder(Builder):
     name = "mvs_synth"
     description = "MVS-Synth: GTA V sequences with depth and cameras (DeepMVS)"
     license = "MVS-Synth terms (non-commercial research)"
-    provides = frozenset({"depth", "intrinsics", "cameras"})
+    provides = frozenset({"depth", "K", "cam2world"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

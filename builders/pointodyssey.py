@@ -27,7 +27,7 @@ github.com/y-zheng18/point_odyssey), and as read here:
 Licence: CC BY-NC-SA 4.0 (the dataset's download page, per the official repository's README).
 Frame rate: not stored; 30 fps is assumed (option ``fps``).
 
-Provides: depth, intrinsics, cameras, instance_masks (categories "unknown").
+Provides: depth, K, cam2world, instance_mask (categories "unknown").
 
 Options:
     splits: split folders to read (default: every folder under ``root``).
@@ -98,7 +98,7 @@ class PointOdysseyBuilder(SplitFoldersBuilder):
     name = "pointodyssey"
     description = "PointOdyssey: synthetic long videos with metric depth, cameras, instance masks and point tracks"
     license = "CC-BY-NC-SA-4.0"
-    provides = frozenset({"depth", "intrinsics", "cameras", "instance_masks"})
+    provides = frozenset({"depth", "K", "cam2world", "instance_mask"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

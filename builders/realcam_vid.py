@@ -28,7 +28,7 @@ you trust.
 Licence: the videos keep their owners' copyright (RealCam-Vid README: "sourced from public
 domains ... intended solely for informational purposes"); the release code is MIT.
 
-Provides: intrinsics, cameras (estimates; no depth).
+Provides: K, cam2world (estimates; no depth).
 
 Options:
     splits: metadata files to read, by split name (default: every ``RealCam-Vid_*.npz``).
@@ -88,7 +88,7 @@ class RealCamVidBuilder(Builder):
     name = "realcam_vid"
     description = "RealCam-Vid: real video clips with metric-scale MonST3R camera annotations and captions"
     license = "research use; videos under their owners' copyright"
-    provides = frozenset({"intrinsics", "cameras"})
+    provides = frozenset({"K", "cam2world"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

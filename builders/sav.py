@@ -102,7 +102,7 @@ class SavBuilder(Builder):
     name = "sav"
     description = "SA-V: 24 fps mp4 videos with manual/automatic masklets every 4th frame, no categories"
     license = "CC-BY-4.0"
-    provides = frozenset({"instance_masks"})
+    provides = frozenset({"instance_mask"})
     option_defaults = {"annotations": "manual", "annotated_only": True}
 
     def __init__(self, root: str | os.PathLike, **options) -> None:

@@ -63,7 +63,7 @@ class SintelBuilder(Builder):
     name = "sintel"
     description = "MPI-Sintel training: rendered film sequences with exact depth and cameras"
     license = "research use (MPI-Sintel terms; film (c) Blender Foundation, CC BY 3.0)"
-    provides = frozenset({"depth", "intrinsics", "cameras"})
+    provides = frozenset({"depth", "K", "cam2world"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

@@ -27,7 +27,7 @@ coordinates and are shifted by half a pixel to ours.
 Reading ``.dsp5`` needs ``h5py`` (``pip install h5py``). Licence: CC BY 4.0. Frame rate: not
 stored; 24 fps (the open movie's) is assumed (option ``fps``).
 
-Provides: depth, intrinsics, cameras (the test split: intrinsics).
+Provides: depth, K, cam2world (the test split: K).
 
 Options:
     splits: split folders to read (default: every folder under ``root``).
@@ -146,7 +146,7 @@ class SpringBuilder(SplitFoldersBuilder):
     name = "spring"
     description = "Spring: high-detail rendered stereo videos with disparity (metric depth) and cameras"
     license = "CC-BY-4.0"
-    provides = frozenset({"depth", "intrinsics", "cameras"})
+    provides = frozenset({"depth", "K", "cam2world"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

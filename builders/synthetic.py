@@ -65,7 +65,7 @@ class SyntheticBuilder(Builder):
     name = "synthetic"
     description = "procedural textured rooms with moving boxes and a deforming blob (dynamicverse.synthetic)"
     license = "CC0-1.0"
-    provides = frozenset({"depth", "intrinsics", "cameras", "instance_masks", "categories", "dynamic_masks"})
+    provides = frozenset({"depth", "K", "cam2world", "instance_mask", "objects.categories", "dynamic_mask"})
 
     def __init__(self, root, **options) -> None:
         super().__init__(root, **options)

@@ -72,7 +72,7 @@ class TumBuilder(Builder):
     name = "tum"
     description = "TUM RGB-D: Kinect sequences with depth and motion-capture camera poses"
     license = "CC-BY-4.0"
-    provides = frozenset({"depth", "intrinsics", "cameras"})
+    provides = frozenset({"depth", "K", "cam2world"})
     #: Reads a sequence folder into associated frames (a TUM-layout reader of io.formats).
     read_sequence: ClassVar = staticmethod(read_tum_sequence)
     #: Reads one depth PNG: (H, W) float32 metres, 0 = invalid.

@@ -43,7 +43,7 @@ class UvoBuilder(VisBuilder):
     name = "uvo"
     description = "UVO-dense: Kinetics clips (30 fps) with every object masked, open-world categories"
     license = "CC-BY-4.0 (annotations); frames: Kinetics-400 / YouTube terms of service"
-    provides = frozenset({"instance_masks", "categories"})
+    provides = frozenset({"instance_mask", "objects.categories"})
     option_defaults = {"split": "train", "annotations": None, "frames": None, "fps": 30.0}
 
     def default_annotation_paths(self) -> list[Path]:

@@ -39,7 +39,7 @@ class VostBuilder(PaletteVideoBuilder):
     name = "vost"
     description = "VOST: egocentric videos of objects under transformation, palette instance masks on some frames"
     license = "CC-BY-NC-SA-4.0"
-    provides = frozenset({"instance_masks"})
+    provides = frozenset({"instance_mask"})
     option_defaults = {"split": None, "fps": 30.0}
 
     def frames_root(self) -> Path:

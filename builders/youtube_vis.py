@@ -178,7 +178,7 @@ class YouTubeVISBuilder(VisBuilder):
     name = "youtube_vis"
     description = "YouTube-VIS 2019/2021: YouTube clips (6 fps samples) with per-object RLE masks and 40 categories"
     license = "CC-BY-4.0 (annotations); frames: YouTube terms of service"
-    provides = frozenset({"instance_masks", "categories"})
+    provides = frozenset({"instance_mask", "objects.categories"})
 
     def default_annotation_paths(self) -> list[Path]:
         split = self.config["split"]

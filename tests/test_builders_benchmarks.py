@@ -84,7 +84,7 @@ def test_fixture_scenes_ids_counts_sizes(written, name):
         assert (scene.load_depth is not None) == facts.has_depth
         assert scene.has_cameras == facts.has_cameras
         assert scene.license == builder.license
-    assert set(builder.provides) >= {"depth", "intrinsics"}
+    assert set(builder.provides) >= {"depth", "K"}
 
 
 @pytest.mark.parametrize("name", ["sintel", "kitti", "tum", "bonn"])

@@ -553,4 +553,4 @@ def test_video2d_builders_are_registered_with_known_ground_truth():
     for name in BUILDERS:
         cls = get_builder(name)
         assert cls.name == name and cls.description and cls.license != "unknown"
-        assert "instance_masks" in cls.provides and cls.provides <= set(GROUND_TRUTH_KINDS)
+        assert "instance_mask" in cls.provides and cls.provides <= set(GROUND_TRUTH_KINDS)

@@ -67,7 +67,7 @@ def test_list_shows_every_builder_and_why_one_does_not_import(monkeypatch, capsy
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].split() == ["NAME", "PROVIDES", "LICENSE", "DESCRIPTION"]
     synthetic = next(line for line in lines if line.startswith("synthetic "))
-    assert "cameras, categories, depth, dynamic_masks, instance_masks, intrinsics" in synthetic and "CC0-1.0" in synthetic
+    assert "K, cam2world, depth, dynamic_mask, instance_mask, objects.categories" in synthetic and "CC0-1.0" in synthetic
     broken = next(line for line in lines if line.startswith("no_such_source "))
     assert "cannot import: ModuleNotFoundError" in broken and "dynamicverse.builders.no_such_source" in broken
 
