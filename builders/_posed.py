@@ -1,7 +1,8 @@
 """Helpers shared by the builders of posed sources (4D datasets and camera-annotated videos).
 
-Pinhole intrinsics, checks of the cameras a source file holds, and numpy front ends of
-:mod:`dynamicverse.geometry.conventions`. Every problem raises
+Pinhole intrinsics, checks of the cameras a source file holds, and the clean-up of poses
+stored at reduced precision (the geometry core's conventions are called on numpy arrays
+through :func:`dynamicverse.geometry.numpy_api.call_numpy`). Every problem raises
 :class:`~dynamicverse.errors.BuilderError` naming the file, scene, frame and field (errors of
 reading the files themselves: :func:`dynamicverse.builders._common.reading`). Conventions
 (docs/conventions.md): OpenCV camera axes, ``cam2world`` 4x4 float64 on column vectors, metres,
@@ -15,6 +16,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from dynamicverse.errors import BuilderError
+from dynamicverse.geometry.numpy_api import call_numpy
 
 #: Tolerance on ``R^T R = I`` of rotations read from a source (the schema's own tolerance).
 ROTATION_TOLERANCE = 1e-4
@@ -78,26 +80,6 @@ def check_world2cam(world2cam: np.ndarray, *, file: str, scene: str, field: str,
     return T
 
 
-def world2cam_to_cam2world(world2cam: np.ndarray) -> np.ndarray:
-    """Invert rigid OpenCV ``world2cam`` extrinsics (``X_cam = R X_world + t``) to ``cam2world``.
-
-    A numpy front end of :func:`dynamicverse.geometry.conventions.world2cam_to_cam2world`:
-    ``cam2world = [[R^T, -R^T t], [0, 1]]``.
-
-    Args:
-        world2cam: (..., 4, 4) rigid world-to-camera transforms, metres (validated by the caller).
-
-    Returns:
-        (..., 4, 4) float64 camera-to-world transforms.
-    """
-    import torch
-
-    from dynamicverse.geometry import conventions
-
-    T = torch.as_tensor(np.asarray(world2cam, dtype=np.float64))
-    return conventions.world2cam_to_cam2world(T).numpy().astype(np.float64)
-
-
 def homogeneous(world2cam: np.ndarray) -> np.ndarray:
     """(N, 4, 4) float64 transforms of (N, 3, 4) ``[R | t]`` or (N, 4, 4) matrices: their top three
     rows with the bottom row ``[0, 0, 0, 1]``."""
@@ -113,7 +95,7 @@ def orthonormal_world2cam_to_cam2world(world2cam: np.ndarray) -> np.ndarray:
 
     The rotation blocks are replaced by their nearest rotations (:func:`nearest_rotations`), the
     bottom rows by ``[0, 0, 0, 1]`` (:func:`homogeneous`), and the transforms inverted
-    (:func:`world2cam_to_cam2world`).
+    (:func:`dynamicverse.geometry.conventions.world2cam_to_cam2world`).
 
     Args:
         world2cam: (N, 3, 4) or (N, 4, 4) world-to-camera ``[R | t]``, OpenCV axes, finite.
@@ -121,9 +103,11 @@ def orthonormal_world2cam_to_cam2world(world2cam: np.ndarray) -> np.ndarray:
     Returns:
         (N, 4, 4) float64 camera-to-world poses, in the units of ``t``.
     """
+    from dynamicverse.geometry.conventions import world2cam_to_cam2world
+
     E = homogeneous(world2cam)
     E[:, :3, :3] = nearest_rotations(E[:, :3, :3])
-    return world2cam_to_cam2world(E)
+    return call_numpy(world2cam_to_cam2world, E)
 
 
 def nearest_rotations(R: np.ndarray) -> np.ndarray:

@@ -53,9 +53,10 @@ from dynamicverse.builders._common import (
     positive_float_option,
     reading,
 )
-from dynamicverse.builders._posed import check_intrinsics, check_world2cam, corner_origin_to_pixel_centres, pinhole_matrix, world2cam_to_cam2world
+from dynamicverse.builders._posed import check_intrinsics, check_world2cam, corner_origin_to_pixel_centres, pinhole_matrix
 from dynamicverse.builders.base import SourceScene
 from dynamicverse.errors import BuilderError, FormatError
+from dynamicverse.geometry.numpy_api import call_numpy
 
 #: Stereo baseline between the left and right cameras, metres.
 SPRING_BASELINE = 0.065
@@ -186,12 +187,14 @@ class SpringBuilder(SplitFoldersBuilder):
             raise BuilderError(f"expected {T} lines (one per frame), got {len(values)}", file=str(path), scene=scene_id, field=field)
 
     def _cam2world(self, path: Path, T: int, scene_id: str) -> np.ndarray:
+        from dynamicverse.geometry.conventions import world2cam_to_cam2world
+
         values = _read_table(path, 16, scene_id, "extrinsics")
         self._check_length(values, T, path, scene_id, "extrinsics")
         world2cam = check_world2cam(values.reshape(-1, 4, 4), file=str(path), scene=scene_id, field="extrinsics")
         if self.camera == "right":
             world2cam = spring_right_world2cam(world2cam)
-        return world2cam_to_cam2world(world2cam)
+        return call_numpy(world2cam_to_cam2world, world2cam)
 
     def _depth(self, paths: list[Path], fx: np.ndarray, image_hw: tuple[int, int], scene_id: str, t: int) -> np.ndarray:
         with reading(paths[t], scene=scene_id, frame=t, field="depth", what="disparity file (.dsp5)"):

@@ -224,12 +224,13 @@ def test_pointodyssey_bad_input(tmp_path):
 
 
 def test_spring_right_camera_is_the_baseline_along_x():
-    from dynamicverse.builders._posed import world2cam_to_cam2world
     from dynamicverse.builders.spring import SPRING_BASELINE, spring_right_world2cam
+    from dynamicverse.geometry.conventions import world2cam_to_cam2world
+    from dynamicverse.geometry.numpy_api import call_numpy
 
     left = np.linalg.inv(render_clip(21, POSED_FRAMES).cam2world)
-    right_c2w = world2cam_to_cam2world(spring_right_world2cam(left))
-    left_c2w = world2cam_to_cam2world(left)
+    right_c2w = call_numpy(world2cam_to_cam2world, spring_right_world2cam(left))
+    left_c2w = call_numpy(world2cam_to_cam2world, left)
     offset = right_c2w[:, :3, 3] - left_c2w[:, :3, 3]
     assert np.allclose(offset, SPRING_BASELINE * left_c2w[:, :3, 0])
     assert np.allclose(right_c2w[:, :3, :3], left_c2w[:, :3, :3])

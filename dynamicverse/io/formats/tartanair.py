@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from dynamicverse.errors import FormatError
+from dynamicverse.geometry.numpy_api import call_numpy
 from dynamicverse.io.formats._common import PathLike, parse_floats, read_text_rows
 from dynamicverse.io.formats.tum import poses_from_tum_rows
 
@@ -24,8 +25,8 @@ TARTANAIR_K = np.array([[320.0, 0.0, 320.0], [0.0, 320.0, 240.0], [0.0, 0.0, 1.0
 def tartanair_ned_to_opencv(cam2world_ned: np.ndarray) -> np.ndarray:
     """Convert TartanAir NED camera-to-world poses (camera and world frames NED) to OpenCV.
 
-    A numpy front end of :func:`dynamicverse.geometry.conventions.ned_to_opencv_cam2world`
-    (``world="opencv"``): with ``M`` the matrix whose columns are the OpenCV axes in NED
+    :func:`dynamicverse.geometry.conventions.ned_to_opencv_cam2world` (``world="opencv"``)
+    called on numpy arrays (:func:`~dynamicverse.geometry.numpy_api.call_numpy`): with ``M`` the matrix whose columns are the OpenCV axes in NED
     coordinates, the result is ``diag(M^T, 1) @ T_ned @ diag(M, 1)``; the camera frame becomes
     x right / y down / z forward and the world is re-expressed the same way (x east, y down,
     z north), as TartanAir's own ``ned2cam``.
@@ -36,12 +37,9 @@ def tartanair_ned_to_opencv(cam2world_ned: np.ndarray) -> np.ndarray:
     Returns:
         (..., 4, 4) float64 cam2world in OpenCV axes, metres.
     """
-    import torch
-
     from dynamicverse.geometry.conventions import ned_to_opencv_cam2world
 
-    T = torch.as_tensor(np.asarray(cam2world_ned, dtype=np.float64))
-    return ned_to_opencv_cam2world(T, world="opencv").numpy().astype(np.float64)
+    return call_numpy(ned_to_opencv_cam2world, cam2world_ned, world="opencv")
 
 
 def read_tartanair_poses(path: PathLike) -> np.ndarray:
