@@ -158,7 +158,8 @@ def test_the_stage_drops_a_scene_the_vlm_judges_unsuitable(scene_and_artefacts):
 
 def test_the_runner_leaves_an_unsuitable_scene_out_and_records_why(tmp_path):
     from dynamicverse import open_dataset
-    from dynamicverse.pipeline.building import build, read_exclusions
+    from dynamicverse.io.records import read_exclusions
+    from dynamicverse.pipeline.building import build
 
     options = {"scenes": 2, "num_frames": 6, "height": 48, "width": 64}
     (tmp_path / "src").mkdir()

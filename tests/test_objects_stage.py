@@ -15,7 +15,7 @@ from dynamicverse.errors import ConfigError
 from dynamicverse.objects.evaluate import instance_match
 from dynamicverse.objects.stage import Objects, ObjectsConfig
 from dynamicverse.pipeline.cache import stage_keys
-from dynamicverse.pipeline.building import SceneJob, part_dir, run_scene
+from dynamicverse.pipeline.parts import SceneJob, part_dir, run_scene
 from dynamicverse.pipeline.stages import SOURCE, Curate, Reconstruct, Write, validate_graph
 
 

@@ -13,9 +13,11 @@ from dynamicverse.builders.synthetic import SyntheticBuilder, write_scene_list
 from dynamicverse.errors import BuilderError, DatasetExistsError
 from dynamicverse.eval import ate
 from dynamicverse.io import codecs
+from dynamicverse.io.records import read_failures
 from dynamicverse.io.validate import validate_dataset
 from dynamicverse.pipeline.cache import stage_keys
-from dynamicverse.pipeline.building import SceneJob, build, read_failures, run_scene
+from dynamicverse.pipeline.building import build
+from dynamicverse.pipeline.parts import SceneJob, run_scene
 from dynamicverse.pipeline.stages import SOURCE, Curate, Reconstruct, Write, validate_graph
 from dynamicverse.synthetic import build_world
 from pipeline_helpers import SMALL, STAGES, counts, dataset_files

@@ -1,6 +1,5 @@
 """ShardWriter / write_dataset: round trip, determinism, size bounds, modes, atomicity, streaming."""
 
-import json
 import os
 import shutil
 import tarfile
@@ -13,6 +12,7 @@ from conftest import toy_scene
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.errors import DatasetExistsError, SchemaError
 from dynamicverse.io import codecs
+from dynamicverse.io.records import read_failures
 from dynamicverse.io.validate import validate_dataset
 
 
@@ -116,12 +116,12 @@ def test_failing_scene_is_cut_out_and_the_build_goes_on(tmp_path, max_shard_byte
             yield scene
 
     report = write_dataset(wrapped(), tmp_path, on_error="skip", max_shard_bytes=max_shard_bytes, rgb_format="png")
-    assert [f["scene_id"] for f in report.failures] == ["bad"]
+    assert [f["scene"] for f in report.failures] == ["bad"]
     assert "frame 4" in report.failures[0]["message"]
     ds = open_dataset(tmp_path)
     assert ds.scene_ids == ["ok1", "ok2"] and ds.frames.num_rows == 8
     assert [name for name in os.listdir(tmp_path) if name.startswith(".")] == []
-    assert json.loads((tmp_path / "failures.json").read_text())[0]["scene_id"] == "bad"
+    assert list(read_failures(tmp_path)) == ["bad"] and read_failures(tmp_path)["bad"]["stage"] == "write"
     names = [s["name"] for s in ds.manifest["shards"]]
     assert names == [f"shard-{i:06d}.tar" for i in range(len(names))]
     assert validate_dataset(str(tmp_path)).ok

@@ -5,7 +5,10 @@ from __future__ import annotations
 MANIFEST = "manifest.json"
 SCENES = "scenes.parquet"
 FRAMES = "frames.parquet"
-FAILURES = "failures.json"
+FAILURES = "failures.parquet"
+#: Where package 0.1.0 wrote ``write_dataset``'s failures (read, never written: dynamicverse.io.records).
+LEGACY_FAILURES = "failures.json"
+EXCLUSIONS = "excluded.parquet"
 REVIEW = "review.parquet"
 FORMAT_NAME = "dynamicverse"
 

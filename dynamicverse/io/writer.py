@@ -6,6 +6,7 @@ Layout of a dataset directory (docs/format.md)::
     scenes.parquet         one row per scene (schemas.arrow.SCENES_SCHEMA)
     frames.parquet         one row per frame: camera, shard, offset and size of each member
     manifest.json          written last: versions, shard list with counts, bytes, sha256
+    failures.parquet       only when scenes failed (on_error="skip"): dynamicverse.io.records
 
 Guarantees: the same scenes give the same bytes; every file appears under its final name
 only when complete (temporary names, then rename); a scene that fails half-way is cut out
@@ -26,12 +27,15 @@ from dataclasses import dataclass, field
 from dynamicverse.errors import DatasetExistsError, DynamicVerseError, SchemaError
 from dynamicverse.io import codecs, fs, layout
 from dynamicverse.io.atomic import TMP_SUFFIX, publish, tmp_name, write_bytes_atomic, write_parquet_atomic
+from dynamicverse.io.records import failure_row, read_failures, write_failures
 from dynamicverse.io.tarshard import TarShard, sha256_of
 from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, SCHEMA_VERSION, Frame, Scene
 
 #: Default bound on a shard's size in bytes (a shard closes before it would exceed it).
 DEFAULT_MAX_SHARD_BYTES = 256 * 1024 * 1024
 _MODES = ("create", "overwrite", "append")
+#: The files of a dataset other than its shards (what ``mode="overwrite"`` removes).
+_DATASET_FILES = (layout.MANIFEST, layout.SCENES, layout.FRAMES, layout.FAILURES, layout.LEGACY_FAILURES, layout.REVIEW)
 
 
 @dataclass
@@ -65,7 +69,8 @@ class WriteReport:
     shards: list[str] = field(default_factory=list)
     """Names of the shards written by this writer."""
     failures: list[dict] = field(default_factory=list)
-    """Scenes that failed (``on_error="skip"``): scene id, error type, message, traceback."""
+    """Scenes that failed (``on_error="skip"``): rows of ``failures.parquet`` (scene, stage
+    ``"write"``, error type, message, traceback, time; :func:`dynamicverse.io.records.failure_row`)."""
 
 
 class ShardWriter:
@@ -133,7 +138,7 @@ class ShardWriter:
 
     def _remove_dataset_files(self) -> None:
         for name in os.listdir(self.out_dir):
-            if name.startswith(("shard-", ".shard-")) or name in (layout.MANIFEST, layout.SCENES, layout.FRAMES, layout.FAILURES, layout.REVIEW) or name.endswith(TMP_SUFFIX):
+            if name.startswith(("shard-", ".shard-")) or name in _DATASET_FILES or name.endswith(TMP_SUFFIX):
                 os.remove(os.path.join(self.out_dir, name))
 
     def _load_existing(self) -> None:
@@ -312,7 +317,8 @@ class ShardWriter:
     # -- finishing ----------------------------------------------------------------------
 
     def close(self) -> WriteReport:
-        """Finish the last shard, write ``frames.parquet``, ``scenes.parquet``, then ``manifest.json``."""
+        """Finish the last shard, write ``frames.parquet``, ``scenes.parquet`` (and the failures
+        table, when scenes failed), then ``manifest.json``."""
         if self._closed:
             return self.report
         self._closed = True
@@ -332,8 +338,7 @@ class ShardWriter:
         frames_path = os.path.join(self.out_dir, layout.FRAMES)
         write_parquet_atomic(pa.Table.from_pylist(self._frame_rows, schema=FRAMES_SCHEMA), frames_path)
         write_parquet_atomic(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), scenes_path)
-        if self.report.failures:
-            write_bytes_atomic(os.path.join(self.out_dir, layout.FAILURES), json.dumps(self.report.failures, indent=2).encode())
+        self._write_failures()
         manifest = {
             "format": layout.FORMAT_NAME,
             "schema_version": SCHEMA_VERSION,
@@ -347,6 +352,13 @@ class ShardWriter:
         }
         write_bytes_atomic(os.path.join(self.out_dir, layout.MANIFEST), (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
         return self.report
+
+    def _write_failures(self) -> None:
+        """Update the failures table: this writer's failed scenes in, the scenes now in the
+        dataset out (an appended dataset keeps its earlier failures)."""
+        failures = {s: row for s, row in read_failures(self.out_dir).items() if s not in self._scene_ids}
+        failures.update((row["scene"], row) for row in self.report.failures)
+        write_failures(self.out_dir, failures)
 
     def __enter__(self) -> "ShardWriter":
         return self
@@ -391,7 +403,7 @@ def write_dataset(
         scenes: scenes to write, consumed one at a time.
         out_dir: dataset directory.
         on_error: ``"raise"`` stops at the first failing scene (nothing is published);
-            ``"skip"`` records the failure (in the report and ``failures.json``) and goes on.
+            ``"skip"`` records the failure (in the report and ``failures.parquet``) and goes on.
 
     Returns:
         A :class:`WriteReport`.
@@ -406,7 +418,5 @@ def write_dataset(
             except DynamicVerseError as err:
                 if on_error == "raise":
                     raise
-                writer.report.failures.append(
-                    {"scene_id": scene.info.id, "error": type(err).__name__, "message": str(err), "traceback": traceback.format_exc()}
-                )
+                writer.report.failures.append(failure_row(scene.info.id, "write", err, traceback.format_exc()))
     return writer.report
