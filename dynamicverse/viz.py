@@ -1,10 +1,13 @@
-"""Quick looks at a written scene: an OpenCV contact sheet and a trimesh 3D export.
+"""Quick looks at a written scene: OpenCV contact sheets and strips, and a trimesh 3D export.
 
-Both work on a :class:`~dynamicverse.io.reader.SceneHandle` (``open_dataset(path).scene(id)``)
-and back the ``dynamicverse preview`` and ``dynamicverse export`` commands:
+Each works on a :class:`~dynamicverse.io.reader.SceneHandle` (``open_dataset(path).scene(id)``);
+they back the ``dynamicverse preview``, ``dynamicverse export`` and ``dynamicverse review
+export`` commands:
 
 - :func:`contact_sheet`: an (H, W, 3) uint8 RGB image with one row per previewed frame
   (RGB | depth colour map | instance-mask overlay) and a top view of the camera path.
+- :func:`object_strip`: a strip of frames with one object's mask overlaid (the review
+  queue's preview of an object, :func:`dynamicverse.review.export_queue`).
 - :func:`scene_to_trimesh`: a :class:`trimesh.Scene` with a coloured world-frame point
   cloud, one frustum per camera and the objects' 3D boxes as wireframes.
 
@@ -25,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dynamicverse.errors import DynamicVerseError, SchemaError
+from dynamicverse.geometry.numpy_api import call_numpy
 
 __all__ = [
     "SheetLayout",
@@ -32,7 +36,10 @@ __all__ = [
     "colorize_depth",
     "contact_sheet",
     "depth_range",
+    "draw_text",
+    "fit_to_panel",
     "object_colour",
+    "object_strip",
     "open_scene",
     "overlay_instances",
     "scene_to_trimesh",
@@ -207,8 +214,12 @@ def sheet_layout(height: int, width: int, num_rows: int) -> SheetLayout:
     return SheetLayout(num_rows=num_rows, panel_h=panel_h, panel_w=panel_w, scale=scale, path_w=path_w)
 
 
-def _fit(image: np.ndarray, layout: SheetLayout) -> np.ndarray:
-    """``image`` at panel size: nearest neighbour when magnifying, area averaging when shrinking."""
+def fit_to_panel(image: np.ndarray, layout: SheetLayout) -> np.ndarray:
+    """``image`` (H, W[, C]) resized to the panel size ``(layout.panel_h, layout.panel_w)``.
+
+    Nearest neighbour when magnifying (every source pixel becomes a square block), area
+    averaging when shrinking; an image already at panel size is returned as is.
+    """
     import cv2
 
     if image.shape[:2] == (layout.panel_h, layout.panel_w):
@@ -217,8 +228,14 @@ def _fit(image: np.ndarray, layout: SheetLayout) -> np.ndarray:
     return cv2.resize(image, (layout.panel_w, layout.panel_h), interpolation=interpolation)
 
 
-def _text(canvas: np.ndarray, text: str, x: int, y: int, *, colour=_TEXT, scale: float = _FONT_SCALE) -> None:
-    """Anti-aliased text with its baseline at ``(x, y)``."""
+def draw_text(canvas: np.ndarray, text: str, x: int, y: int, *, colour=_TEXT, scale: float = _FONT_SCALE) -> None:
+    """Draw ``text`` into ``canvas`` (H, W, 3) uint8 RGB, in place: anti-aliased OpenCV Hershey
+    simplex, one pixel thick, its baseline starting at pixel ``(x, y)``.
+
+    Args:
+        colour: RGB of the text (default light grey).
+        scale: OpenCV font scale.
+    """
     import cv2
 
     cv2.putText(canvas, text, (x, y), _FONT, scale, colour, 1, cv2.LINE_AA)
@@ -230,7 +247,7 @@ def _missing_panel(layout: SheetLayout, label: str) -> np.ndarray:
     panel = np.empty((layout.panel_h, layout.panel_w, 3), np.uint8)
     panel[:] = MISSING_GREY
     (tw, th), _ = cv2.getTextSize(label, _FONT, _FONT_SCALE, 1)
-    _text(panel, label, max(2, (layout.panel_w - tw) // 2), (layout.panel_h + th) // 2)
+    draw_text(panel, label, max(2, (layout.panel_w - tw) // 2), (layout.panel_h + th) // 2)
     return panel
 
 
@@ -257,7 +274,7 @@ def contact_sheet(scene, num_frames: int = 4) -> np.ndarray:
     info = scene.info
     indices = select_frames(len(scene), num_frames)
     wanted = tuple(m for m in ("depth", "instance_mask") if m in info.modalities)
-    frames = [scene.frame(i, modalities=wanted) for i in indices]
+    frames = scene.frames(indices, modalities=wanted)
     layout = sheet_layout(info.height, info.width, len(frames))
     rng = depth_range([f.depth for f in frames]) if "depth" in wanted else None
 
@@ -268,46 +285,80 @@ def contact_sheet(scene, num_frames: int = 4) -> np.ndarray:
     depth_text = "no depth" if "depth" not in wanted else (
         "no valid depth" if rng is None else f"depth {rng[0]:.2f}-{rng[1]:.2f} m (p2-p98, log; near red)"
     )
-    _text(canvas, f"{info.id}  |  {info.num_frames} frames {info.width}x{info.height} @ {info.fps:g} fps  |  {depth_text}", 6, 16)
+    draw_text(canvas, f"{info.id}  |  {info.num_frames} frames {info.width}x{info.height} @ {info.fps:g} fps  |  {depth_text}", 6, 16)
     titles = {"rgb": "RGB", "depth": "depth", "instance_mask": "instances"}
     for c, name in enumerate(COLUMNS):
         _, x = layout.panel_origin(0, c)
-        _text(canvas, titles[name], x + 2, layout.header_h - 8)
-    _text(canvas, "camera path (x-z, top)", layout.path_origin[1] + 2, layout.header_h - 8)
+        draw_text(canvas, titles[name], x + 2, layout.header_h - 8)
+    draw_text(canvas, "camera path (x-z, top)", layout.path_origin[1] + 2, layout.header_h - 8)
 
     for r, frame in enumerate(frames):
-        panels = [_fit(frame.rgb, layout)]
+        panels = [fit_to_panel(frame.rgb, layout)]
         if frame.depth is None:
             panels.append(_missing_panel(layout, MISSING_LABELS["depth"]))
         elif rng is None:
-            panels.append(_fit(np.zeros_like(frame.rgb), layout))
+            panels.append(fit_to_panel(np.zeros_like(frame.rgb), layout))
         else:
-            panels.append(_fit(colorize_depth(frame.depth, *rng), layout))
+            panels.append(fit_to_panel(colorize_depth(frame.depth, *rng), layout))
         if frame.instance_mask is None:
             panels.append(_missing_panel(layout, MISSING_LABELS["instance_mask"]))
         else:
-            panels.append(_fit(overlay_instances(frame.rgb, frame.instance_mask), layout))
+            panels.append(fit_to_panel(overlay_instances(frame.rgb, frame.instance_mask), layout))
         for c, panel in enumerate(panels):
             y, x = layout.panel_origin(r, c)
             canvas[y : y + layout.panel_h, x : x + layout.panel_w] = panel
         y, _ = layout.panel_origin(r, 0)
-        _text(canvas, "frame", 6, y + 14)
-        _text(canvas, str(frame.index), 6, y + 32, colour=_HIGHLIGHT, scale=0.5)
-        _text(canvas, f"t={frame.timestamp:.2f}s", 6, y + 48)
+        draw_text(canvas, "frame", 6, y + 14)
+        draw_text(canvas, str(frame.index), 6, y + 32, colour=_HIGHLIGHT, scale=0.5)
+        draw_text(canvas, f"t={frame.timestamp:.2f}s", 6, y + 48)
 
     y0, x0 = layout.path_origin
     panel = canvas[y0 : y0 + layout.rows_h, x0 : x0 + layout.path_w]
     panel[:] = PATH_BACKGROUND
-    _, cam2world_all, _ = scene.dataset.camera(np.asarray(scene.dataset.frame_rows(info.id)))
+    _, cam2world_all, _ = scene.cameras()
     _draw_camera_path(panel, cam2world_all, indices, _top_view_points(frames))
     cv2.rectangle(panel, (0, 0), (panel.shape[1] - 1, panel.shape[0] - 1), (90, 90, 90), 1)
     return canvas
 
 
+def object_strip(scene, object_id: int, num_frames: int = 4) -> np.ndarray:
+    """A strip of up to ``num_frames`` frames where object ``object_id`` is visible, its mask overlaid.
+
+    Frames are chosen evenly among the object's ``frames`` (all frames when it lists none);
+    only this object's pixels are tinted (:func:`overlay_instances`), so its mask can be
+    judged; scenes without instance masks show plain RGB. Small frames are magnified as in
+    the contact sheet (:func:`sheet_layout`).
+
+    Args:
+        scene: a :class:`~dynamicverse.io.reader.SceneHandle`.
+        object_id: id of one of the scene's objects.
+        num_frames: most frames to show.
+
+    Returns:
+        (H, W, 3) uint8 RGB image: a header line, the frames side by side, and their indices under them.
+    """
+    info = scene.info
+    obj = next(o for o in info.objects if o.id == object_id)
+    candidates = obj.frames or list(range(info.num_frames))
+    picks = [candidates[i] for i in select_frames(len(candidates), num_frames)]
+    has_mask = "instance_mask" in info.modalities
+    layout = sheet_layout(info.height, info.width, 1)
+    header, footer, pad = 22, 18, 4
+    canvas = np.empty((header + layout.panel_h + footer, pad + len(picks) * (layout.panel_w + pad), 3), np.uint8)
+    canvas[:] = BACKGROUND
+    draw_text(canvas, f"{info.id}  object {obj.id} ({obj.category})", 4, 15)
+    for column, frame in enumerate(scene.frames(picks, modalities=("instance_mask",) if has_mask else ())):
+        image = frame.rgb
+        if has_mask:
+            image = overlay_instances(frame.rgb, np.where(frame.instance_mask == obj.id, frame.instance_mask, 0))
+        x = pad + column * (layout.panel_w + pad)
+        canvas[header : header + layout.panel_h, x : x + layout.panel_w] = fit_to_panel(image, layout)
+        draw_text(canvas, f"frame {frame.index}", x + 2, header + layout.panel_h + 13)
+    return canvas
+
+
 def _top_view_points(frames, per_frame: int = 4000) -> np.ndarray | None:
     """World x-z of a subsample of the frames' depth points (context for the top view)."""
-    import torch
-
     from dynamicverse.geometry.camera import depth_to_pointmap
 
     chunks = []
@@ -315,10 +366,9 @@ def _top_view_points(frames, per_frame: int = 4000) -> np.ndarray | None:
         if f.depth is None:
             continue
         step = max(1, int(math.sqrt(f.depth.size / per_frame)))
-        depth = torch.from_numpy(np.ascontiguousarray(f.depth[::step, ::step], dtype=np.float64))
         K = f.K.copy()
         K[:2] /= step  # the strided grid's pixel (u', v') is the pixel (step u', step v')
-        pm = depth_to_pointmap(depth, torch.from_numpy(K), torch.tensor(f.cam2world)).numpy().reshape(-1, 3)
+        pm = call_numpy(depth_to_pointmap, f.depth[::step, ::step], K, f.cam2world).reshape(-1, 3)
         chunks.append(pm[np.isfinite(pm).all(axis=1)][:, [0, 2]])
     if not chunks:
         return None
@@ -387,7 +437,7 @@ def _draw_camera_path(panel: np.ndarray, cam2world: np.ndarray, highlight: Seque
         p = tuple(int(v) for v in pts[i])
         cv2.circle(panel, p, 3, _HIGHLIGHT, -1, cv2.LINE_AA)
         if all(np.abs(q - pts[i]).max() > 14 for q in labelled):  # skip labels that would overlap
-            _text(panel, str(i), p[0] + 5, p[1] - 5, colour=_HIGHLIGHT, scale=0.35)
+            draw_text(panel, str(i), p[0] + 5, p[1] - 5, colour=_HIGHLIGHT, scale=0.35)
             labelled.append(pts[i])
 
     # Scale bar and legend along the bottom.
@@ -397,10 +447,10 @@ def _draw_camera_path(panel: np.ndarray, cam2world: np.ndarray, highlight: Seque
     cv2.line(panel, (margin, y), (margin + bar_px, y), _TEXT, 1)
     for x in (margin, margin + bar_px):
         cv2.line(panel, (x, y - 3), (x, y + 3), _TEXT, 1)
-    _text(panel, f"{bar_m:g} m", margin + bar_px + 6, y + 4, scale=0.35)
+    draw_text(panel, f"{bar_m:g} m", margin + bar_px + 6, y + 4, scale=0.35)
     if w >= 240:
-        _text(panel, "start", w - 90, y + 4, colour=(80, 220, 80), scale=0.35)
-        _text(panel, "shown", w - 45, y + 4, colour=_HIGHLIGHT, scale=0.35)
+        draw_text(panel, "start", w - 90, y + 4, colour=(80, 220, 80), scale=0.35)
+        draw_text(panel, "shown", w - 45, y + 4, colour=_HIGHLIGHT, scale=0.35)
 
 
 # -- 3D export -------------------------------------------------------------------------------
@@ -409,11 +459,9 @@ def _draw_camera_path(panel: np.ndarray, cam2world: np.ndarray, highlight: Seque
 def box_corners(center: np.ndarray, size: np.ndarray, rotation_wxyz: np.ndarray) -> np.ndarray:
     """(8, 3) world corners of an oriented box: corner ``k`` has box-frame signs
     ``((k >> 2) & 1, (k >> 1) & 1, k & 1)`` mapped to ``-1/+1`` along x, y, z."""
-    import torch
-
     from dynamicverse.geometry.rotations import quaternion_wxyz_to_matrix
 
-    R = quaternion_wxyz_to_matrix(torch.as_tensor(np.asarray(rotation_wxyz, np.float64))).numpy()
+    R = call_numpy(quaternion_wxyz_to_matrix, rotation_wxyz)
     signs = np.array([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)], np.float64) * 2 - 1
     local = signs * (np.asarray(size, np.float64) / 2)
     return np.asarray(center, np.float64) + local @ R.T
@@ -467,8 +515,6 @@ def _sample_cloud(scene, frames: Sequence[int], max_points: int, seed: int):
     """World points and RGB colours of the valid depth pixels of ``frames``, a uniform
     random subset of at most ``max_points`` (a running bottom-k of random keys, so memory
     stays bounded by one frame plus ``max_points``; deterministic given ``seed``)."""
-    import torch
-
     from dynamicverse.geometry.camera import depth_to_pointmap
 
     rng = np.random.default_rng(seed)
@@ -481,9 +527,7 @@ def _sample_cloud(scene, frames: Sequence[int], max_points: int, seed: int):
         valid = np.isfinite(depth) & (depth > 0)
         if not valid.any():
             continue
-        pm = depth_to_pointmap(
-            torch.tensor(depth, dtype=torch.float64), torch.tensor(f.K), torch.tensor(f.cam2world)
-        ).numpy()
+        pm = call_numpy(depth_to_pointmap, depth, f.K, f.cam2world)
         pts = np.concatenate([pts, pm[valid]])
         cols = np.concatenate([cols, f.rgb[valid]])
         keys = np.concatenate([keys, rng.random(int(valid.sum()))])
@@ -540,7 +584,7 @@ def scene_to_trimesh(
     if max_points < 1:
         raise DynamicVerseError(f"expected max_points >= 1, got {max_points}", field="max_points")
 
-    K_all, c2w_all, _ = scene.dataset.camera(np.asarray(scene.dataset.frame_rows(info.id)))
+    K_all, c2w_all, _ = scene.cameras()
     out = trimesh.Scene()
 
     points = np.zeros((0, 3))

@@ -10,7 +10,7 @@
 
 from dynamicverse.loaders.collate import collate
 from dynamicverse.loaders.items import MODALITIES
-from dynamicverse.loaders.mapstyle import ClipDataset, FrameDataset, SceneDataset, SceneSource
+from dynamicverse.loaders.mapstyle import CatalogView, ClipDataset, FrameDataset, SceneDataset
 from dynamicverse.loaders.stream import ClipStream
 from dynamicverse.loaders.transforms import (
     CenterCrop,
@@ -24,6 +24,7 @@ from dynamicverse.loaders.transforms import (
 
 __all__ = [
     "MODALITIES",
+    "CatalogView",
     "CenterCrop",
     "ClipDataset",
     "ClipStream",
@@ -35,6 +36,5 @@ __all__ = [
     "RandomHorizontalFlip",
     "Resize",
     "SceneDataset",
-    "SceneSource",
     "collate",
 ]

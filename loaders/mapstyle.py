@@ -4,39 +4,36 @@
 - :class:`FrameDataset`: one item per frame (no time dimension).
 - :class:`SceneDataset`: one item per scene, all its frames (e.g. for 4D-LangSplat).
 
-Each reads only the members of the requested modalities, with one seek and read per
-member, so a clip costs its decoding and little else.
+Each reads only the members of the requested modalities
+(:meth:`~dynamicverse.io.reader.Dataset.read_frames`: neighbouring members of a shard with one
+read), so a clip costs its decoding and little else.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterable
 
 import numpy as np
 import torch.utils.data
 
-from dynamicverse.io.reader import Dataset, open_dataset
+from dynamicverse.io.reader import as_dataset
 from dynamicverse.loaders.items import TIME_KEYS, ObjectTable, build_item, fields_to_decode, resolve_modalities
-from dynamicverse.review import hide_objects
 
 
-def _as_dataset(source: "str | os.PathLike | Dataset") -> Dataset:
-    return source if isinstance(source, Dataset) else open_dataset(source)
-
-
-class SceneSource:
-    """What every loader shares: the catalog, scene infos, object tables, and item assembly.
+class CatalogView:
+    """The loaders' view of a dataset's catalog: the (reviewed) scene infos, the modalities to
+    load, object tables, and item assembly.
 
     Args:
-        source: dataset directory, URL, or an (e.g. filtered) :class:`~dynamicverse.io.reader.Dataset`.
+        source: dataset directory, URL, or an (e.g. filtered) :class:`~dynamicverse.io.reader.Dataset`;
+            a directory or URL is opened serving its review.
         modalities: subset of :data:`~dynamicverse.loaders.items.MODALITIES`; default all
             that every scene has.
         transform: callable applied to each assembled item.
     """
 
     def __init__(self, source, modalities: Iterable[str] | None = None, transform: Callable | None = None) -> None:
-        self.dataset = _as_dataset(source)
+        self.dataset = as_dataset(source, review=True)
         self.scene_ids = self.dataset.scene_ids
         self.infos = {s: self.dataset.scene_info(s) for s in self.scene_ids}
         self.modalities = resolve_modalities(modalities, list(self.infos.values()))
@@ -57,14 +54,8 @@ class SceneSource:
         return np.asarray(self.dataset.frame_rows(scene_id))[frame_indices]
 
     def assemble(self, scene_id: str, frame_indices: np.ndarray, decoded: dict[str, list]) -> dict:
-        """The (transformed) item of ``frame_indices`` from their decoded (stored) members.
-
-        Instance masks are served as reviewed: pixels of objects whose masks the review
-        rejected become 0 (:meth:`~dynamicverse.io.reader.Dataset.hidden_objects`).
-        """
-        hidden = self.dataset.hidden_objects(scene_id)
-        if hidden and "instance_mask" in decoded:
-            decoded = {**decoded, "instance_mask": [hide_objects(mask, hidden) for mask in decoded["instance_mask"]]}
+        """The (transformed) item of ``frame_indices`` from their decoded, served members
+        (:meth:`~dynamicverse.io.reader.Dataset.read_frames`)."""
         K, cam2world, timestamp = self.dataset.camera(self.rows(scene_id, frame_indices))
         info = self.infos[scene_id]
         item = build_item(info, self._objects(scene_id), frame_indices, decoded, K, cam2world, timestamp, self.modalities)
@@ -72,11 +63,7 @@ class SceneSource:
 
     def read(self, scene_id: str, frame_indices: np.ndarray) -> dict:
         """Random access: read and decode the members of ``frame_indices`` (T,), then assemble."""
-        info = self.infos[scene_id]
-        size = (info.height, info.width)
-        rows = self.rows(scene_id, frame_indices)
-        decoded = {f: [self.dataset.read_field(int(r), f, size) for r in rows] for f in self.fields}
-        return self.assemble(scene_id, frame_indices, decoded)
+        return self.assemble(scene_id, frame_indices, self.dataset.read_frames(scene_id, frame_indices, self.fields))
 
 
 class ClipDataset(torch.utils.data.Dataset):
@@ -107,10 +94,10 @@ class ClipDataset(torch.utils.data.Dataset):
     ) -> None:
         if clip_len < 1 or frame_step < 1 or (stride is not None and stride < 1):
             raise ValueError(f"clip_len, stride and frame_step must be >= 1, got {clip_len}, {stride}, {frame_step}")
-        self.source = SceneSource(source, modalities, transform)
+        self.view = CatalogView(source, modalities, transform)
         self.clip_len, self.frame_step = clip_len, frame_step
         self.stride = clip_len if stride is None else stride
-        scenes = [(s, info.num_frames) for s, info in self.source.infos.items()]
+        scenes = [(s, info.num_frames) for s, info in self.view.infos.items()]
         self.clips = clip_index(scenes, clip_len, self.stride, frame_step)
 
     def __len__(self) -> int:
@@ -118,7 +105,7 @@ class ClipDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict:
         scene_id, start = self.clips[index]
-        return self.source.read(scene_id, start + self.frame_step * np.arange(self.clip_len))
+        return self.view.read(scene_id, start + self.frame_step * np.arange(self.clip_len))
 
 
 def clip_index(scenes: Iterable[tuple[str, int]], clip_len: int, stride: int, frame_step: int) -> list[tuple[str, int]]:
@@ -161,13 +148,13 @@ class SceneDataset(torch.utils.data.Dataset):
         modalities: Iterable[str] | None = None,
         transform: Callable | None = None,
     ) -> None:
-        self.source = SceneSource(source, modalities, transform)
+        self.view = CatalogView(source, modalities, transform)
         self.frame_step, self.max_frames = frame_step, max_frames
 
     def __len__(self) -> int:
-        return len(self.source.scene_ids)
+        return len(self.view.scene_ids)
 
     def __getitem__(self, index: int) -> dict:
-        scene_id = self.source.scene_ids[index]
-        frames = np.arange(0, self.source.infos[scene_id].num_frames, self.frame_step)
-        return self.source.read(scene_id, frames[: self.max_frames])
+        scene_id = self.view.scene_ids[index]
+        frames = np.arange(0, self.view.infos[scene_id].num_frames, self.frame_step)
+        return self.view.read(scene_id, frames[: self.max_frames])

@@ -34,7 +34,7 @@ import torch.utils.data
 
 from dynamicverse.errors import ShardError
 from dynamicverse.io import codecs, fs
-from dynamicverse.loaders.mapstyle import SceneSource
+from dynamicverse.loaders.mapstyle import CatalogView
 
 _KEY = re.compile(r"^(?P<key>.+/\d{6})\.(?P<suffix>[^/]+)$")
 
@@ -108,8 +108,8 @@ class ClipStream(torch.utils.data.IterableDataset):
         if equalize not in ("pad", "drop"):
             raise ValueError(f"equalize must be 'pad' or 'drop', got {equalize!r}")
         root, names = _dataset_root(urls)
-        self.source = SceneSource(root, modalities, transform)
-        manifest_shards = [s["name"] for s in self.source.dataset.manifest["shards"]]
+        self.view = CatalogView(root, modalities, transform)
+        manifest_shards = [s["name"] for s in self.view.dataset.manifest["shards"]]
         unknown = sorted(set(names or []) - set(manifest_shards))
         if unknown:
             raise ShardError(f"shards not listed in the dataset's manifest: {unknown}", file=root)
@@ -126,7 +126,7 @@ class ClipStream(torch.utils.data.IterableDataset):
 
     def _index_clips(self) -> dict[str, list[tuple[str, int]]]:
         """Clips ``(scene_id, start)`` lying wholly inside each shard, in shard order."""
-        frames = self.source.dataset.frames
+        frames = self.view.dataset.frames
         shard_col = np.asarray(frames["shard"].to_pylist(), dtype=object)
         scene_col = np.asarray(frames["scene_id"].to_pylist(), dtype=object)
         index_col = frames["frame_index"].to_numpy()
@@ -197,14 +197,16 @@ class ClipStream(torch.utils.data.IterableDataset):
             members = self._read_shard(run[0][0], run)
             for _, scene_id, start in run:
                 frames = start + self.frame_step * np.arange(self.clip_len)
-                decoded = {f: [members[(scene_id, int(i), f)] for i in frames] for f in self.source.fields}
-                item = self.source.assemble(scene_id, frames, decoded)
+                decoded = {f: [members[(scene_id, int(i), f)] for i in frames] for f in self.view.fields}
+                item = self.view.assemble(scene_id, frames, decoded)
                 self._consumed += 1
                 yield item
         self._consumed = 0
 
     def _read_shard(self, shard: str, run: list) -> dict:
-        """Stream one shard, decoding only the members of frames the clips in ``run`` use."""
+        """Stream one shard, keeping only the members of frames the clips in ``run`` use, and decode
+        them (:meth:`~dynamicverse.io.reader.Dataset.read_frames`, which serves the review):
+        ``{(scene_id, frame, field): decoded member}``."""
         from webdataset.gopen import gopen
         from webdataset.tariterators import tar_file_iterator
 
@@ -213,8 +215,9 @@ class ClipStream(torch.utils.data.IterableDataset):
             for _, scene_id, start in run
             for t in range(self.clip_len)
         }
-        rgb_format = self.source.dataset.manifest["rgb_format"]
-        url = fs.join(self.source.dataset.root, shard)
+        dataset, fields = self.view.dataset, self.view.fields
+        rgb_format = dataset.manifest["rgb_format"]
+        url = fs.join(dataset.root, shard)
         members: dict = {}
         stream = gopen(url, "rb")
         try:
@@ -228,19 +231,22 @@ class ClipStream(torch.utils.data.IterableDataset):
                     raise ShardError(f"unexpected member {name!r} (expected '<scene>/<frame:06d>.<field>')", file=url)
                 scene_id, frame_str = match["key"].rsplit("/", 1)
                 field = codecs.field_of_member(match["suffix"], rgb_format)
-                if (scene_id, int(frame_str)) in wanted and field in self.source.fields:
-                    try:
-                        members[(scene_id, int(frame_str), field)] = codecs.DECODERS[field](entry["data"])
-                    except ShardError as err:
-                        raise err.with_context(file=url, scene=scene_id, frame=int(frame_str), field=field)
+                if (scene_id, int(frame_str)) in wanted and field in fields:
+                    members[(scene_id, int(frame_str), field)] = entry["data"]
         except (OSError, EOFError, ValueError) as err:
             if isinstance(err, ShardError):
                 raise
             raise ShardError(f"cannot read tar stream: {err}", file=url) from None
         finally:
             stream.close()
-        missing = [(s, f) for s, f in sorted(wanted) for fld in self.source.fields if (s, f, fld) not in members]
+        missing = [(s, f) for s, f in sorted(wanted) for fld in fields if (s, f, fld) not in members]
         if missing:
             scene_id, frame = missing[0]
             raise ShardError(f"{len(missing)} members missing from the shard, first at {scene_id}/{frame:06d}", file=url, scene=scene_id, frame=frame)
-        return members
+        decoded: dict = {}
+        for scene_id in sorted({s for s, _ in wanted}):
+            frames = sorted(f for s, f in wanted if s == scene_id)
+            stored = {(f, fld): members[(scene_id, f, fld)] for f in frames for fld in fields}
+            served = dataset.read_frames(scene_id, frames, fields, members=stored)
+            decoded.update(((scene_id, f, fld), value) for fld in fields for f, value in zip(frames, served[fld]))
+        return decoded

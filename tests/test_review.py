@@ -17,8 +17,10 @@ import torch
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.errors import CatalogError, DatasetExistsError, SchemaError
 from dynamicverse.io.validate import validate_dataset
-from dynamicverse.review import REVIEW_FILE, Decision, ItemRef, Review, apply_decisions, export_queue, object_strip
+from dynamicverse.io.review import REVIEW_FILE, Decision, ItemRef, Review
+from dynamicverse.review import apply_decisions, export_queue
 from dynamicverse.schemas import Captions, Frame, Provenance, Scene, SceneInfo, SceneObject
+from dynamicverse.viz import object_strip
 from http_server import serve
 
 H, W = 24, 32

@@ -11,17 +11,22 @@ import functools
 import hashlib
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from dynamicverse.errors import CatalogError, DynamicVerseError, SchemaError, ShardError
 from dynamicverse.io import codecs, fs, layout
-from dynamicverse.review import hide_objects, read_review
+from dynamicverse.io.review import hide_objects, read_review
 from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, Frame, SceneInfo, check_readable
 
 #: Everything a frame can hold, in the order loaders list them.
 FRAME_FIELDS = ("rgb", *OPTIONAL_FRAME_FIELDS)
+#: :meth:`Dataset.read_frames` reads two members of a shard with one read when at most this
+#: many bytes lie between them (tar headers, a ``camera.json`` between two frames' images) ...
+JOIN_GAP_BYTES = 64 * 1024
+#: ... and one read spans at most this many bytes.
+MAX_READ_BYTES = 16 * 1024 * 1024
 
 
 def open_dataset(path_or_url: str | os.PathLike, *, review: bool = True) -> "Dataset":
@@ -29,7 +34,7 @@ def open_dataset(path_or_url: str | os.PathLike, *, review: bool = True) -> "Dat
 
     Reads ``manifest.json`` (refusing a newer schema major version), then both catalog
     tables, checking their sha256 against the manifest, then the active human review
-    (``review.parquet``, see :mod:`dynamicverse.review`), if any.
+    (``review.parquet``, see :mod:`dynamicverse.io.review`), if any.
 
     Args:
         path_or_url: dataset directory or URL.
@@ -77,6 +82,19 @@ def open_dataset(path_or_url: str | os.PathLike, *, review: bool = True) -> "Dat
     return dataset
 
 
+def as_dataset(source: "str | os.PathLike | Dataset", *, review: bool) -> "Dataset":
+    """``source`` as a :class:`Dataset`: a directory or URL is opened, a :class:`Dataset` is returned as is.
+
+    Args:
+        source: dataset directory, URL, or an (e.g. filtered) :class:`Dataset`.
+        review: when opening, whether to serve the active review (:func:`open_dataset`): ``True``
+            for what users read (the loaders), ``False`` for the catalog as stored (copying or
+            merging stored members). Required, so that no caller gets one by default. A
+            :class:`Dataset` passed in keeps the review it was opened with.
+    """
+    return source if isinstance(source, Dataset) else open_dataset(source, review=review)
+
+
 class Dataset:
     """A dataset's catalog with lazy access to its frames.
 
@@ -85,10 +103,10 @@ class Dataset:
         manifest: the parsed ``manifest.json``.
         scenes: ``scenes.parquet`` as a pyarrow Table (one row per scene), as stored.
         frames: ``frames.parquet`` as a pyarrow Table (one row per frame of those scenes).
-        review: the active :class:`~dynamicverse.review.Review`, or ``None``. With one,
-            :meth:`scene_info`, :meth:`scene`, :meth:`filter` and the loaders serve the
-            reviewed dataset (:attr:`served_scenes`); ``scenes`` and :meth:`read_field` give
-            what is stored.
+        review: the active :class:`~dynamicverse.io.review.Review`, or ``None``. With one,
+            :meth:`scene_info`, :meth:`scene`, :meth:`filter`, :meth:`read_frames` and the
+            loaders serve the reviewed dataset (:attr:`served_scenes`); ``scenes`` and
+            :meth:`read_field` give what is stored.
     """
 
     def __init__(self, root: str, manifest: dict, scenes, frames, review=None) -> None:
@@ -209,23 +227,123 @@ class Dataset:
         """Row numbers of ``frames`` holding the scene's frames, in frame order."""
         return self._index.rows(scene_id)
 
+    def read_frames(
+        self,
+        scene_id: str,
+        indices: Sequence[int] | np.ndarray,
+        fields: Sequence[str],
+        *,
+        members: Mapping[tuple[int, str], bytes] | None = None,
+    ) -> dict[str, list]:
+        """Read and decode members ``fields`` of the scene's frames ``indices``, as served.
+
+        The one read path of frames (:class:`SceneHandle` and the loaders use it). Only the
+        requested members are read and decoded: in each shard in order of their offsets, members
+        at most :data:`JOIN_GAP_BYTES` apart with one read (one HTTP range request for a URL).
+        Instance masks are served as reviewed: pixels of objects whose masks the review rejected
+        read 0 (:meth:`hidden_objects`).
+
+        Args:
+            scene_id: the scene.
+            indices: frame indices in ``[0, number of frames)``, in any order, repeats allowed.
+            fields: member fields (``rgb``, the optional frame fields, ``camera``).
+            members: the stored bytes of these members, keyed by ``(frame index, field)``, when
+                the caller has read them already (:class:`~dynamicverse.loaders.ClipStream`
+                streams a shard from start to end); default: read from the shards.
+
+        Returns:
+            ``{field: [decoded member of each of indices, in that order]}``; images are checked to
+            be of the scene's size (``camera`` gives a dict).
+
+        Raises:
+            IndexError: an index outside the scene.
+            ShardError: a member is absent, truncated or does not decode (naming shard, scene,
+                frame and field).
+        """
+        frame_rows = self.frame_rows(scene_id)
+        positions = [int(i) for i in np.asarray(indices).reshape(-1)]
+        bad = [i for i in positions if not 0 <= i < len(frame_rows)]
+        if bad:
+            raise IndexError(f"scene {scene_id} has {len(frame_rows)} frames, asked for {bad[0]}")
+        rows = {i: frame_rows[i] for i in positions}
+        if members is None:
+            members = self._read_members(rows, fields)
+        size = self._size_of_scene[scene_id]
+        decoded = {f: {i: self._decode(rows[i], f, members[(i, f)], size) for i in rows} for f in fields}
+        hidden = self.hidden_objects(scene_id)
+        if hidden and "instance_mask" in decoded:
+            decoded["instance_mask"] = {i: hide_objects(mask, hidden) for i, mask in decoded["instance_mask"].items()}
+        return {f: [decoded[f][i] for i in positions] for f in fields}
+
     def read_field(self, row: int, field: str, size_hw: tuple[int, int] | None = None):
         """Read and decode one member of the frame at ``frames`` row ``row``, as stored (no review applied).
 
         Returns the decoded array (``camera`` gives a dict). Errors name shard, scene, frame and field.
         """
+        return self._decode(row, field, self._read_member(row, field), size_hw)
+
+    @functools.cached_property
+    def _size_of_scene(self) -> dict[str, tuple[int, int]]:
+        """``(height, width)`` of each scene, from ``scenes``."""
+        heights, widths = self.scenes["height"].to_pylist(), self.scenes["width"].to_pylist()
+        return {sid: (h, w) for sid, h, w in zip(self.scene_ids, heights, widths)}
+
+    def _member_location(self, row: int, field: str) -> tuple[str, int, int]:
+        """``(shard path, offset, size)`` of a member; :class:`ShardError` if the frame has none."""
         idx = self._index
-        offset, size = idx.offsets[field][row], idx.sizes[field][row]
-        scene_id, frame = idx.scene_ids[row], int(idx.frame_index[row])
+        offset, size = int(idx.offsets[field][row]), int(idx.sizes[field][row])
         if offset < 0:
-            raise ShardError(f"this frame has no {field!r} member", scene=scene_id, frame=frame, field=field)
-        path = fs.join(self.root, idx.shard_names[idx.shard_codes[row]])
+            raise ShardError(f"this frame has no {field!r} member", scene=idx.scene_ids[row], frame=int(idx.frame_index[row]),
+                             field=field)
+        return fs.join(self.root, idx.shard_names[idx.shard_codes[row]]), offset, size
+
+    def _read_member(self, row: int, field: str) -> bytes:
+        path, offset, size = self._member_location(row, field)
         try:
-            value = codecs.DECODERS[field](self._reader.read(path, int(offset), int(size)))
+            return self._reader.read(path, offset, size)
+        except DynamicVerseError as err:
+            raise err.with_context(file=path, scene=self._index.scene_ids[row], frame=int(self._index.frame_index[row]), field=field)
+
+    def _read_members(self, rows: Mapping[int, int], fields: Sequence[str]) -> dict[tuple[int, str], bytes]:
+        """The stored bytes of ``fields`` of the frames at ``rows`` (frame index -> ``frames`` row),
+        keyed by ``(frame index, field)``: members close together in a shard are read with one read."""
+        located = sorted(
+            (*self._member_location(row, field), (index, field), row)
+            for index, row in rows.items()
+            for field in fields
+        )
+        out: dict[tuple[int, str], bytes] = {}
+        start = 0
+        while start < len(located):
+            path, first, _, _, _ = located[start]
+            end, stop = start, first
+            while end < len(located):
+                p, offset, size, _, _ = located[end]
+                if p != path or offset - stop > JOIN_GAP_BYTES or (end > start and offset + size - first > MAX_READ_BYTES):
+                    break
+                stop, end = max(stop, offset + size), end + 1
+            run = located[start:end]
+            try:
+                data = self._reader.read(path, first, stop - first)
+            except DynamicVerseError:
+                for _, _, _, (index, field), row in run:  # one by one, so the error names the member
+                    self._read_member(row, field)
+                raise
+            for _, offset, size, key, _ in run:
+                out[key] = data[offset - first : offset - first + size]
+            start = end
+        return out
+
+    def _decode(self, row: int, field: str, data: bytes, size_hw: tuple[int, int] | None):
+        """Decode a member's bytes, checking an image's size; errors name shard, scene, frame and field."""
+        idx = self._index
+        try:
+            value = codecs.DECODERS[field](data)
             if size_hw is not None and field != "camera" and value.shape[:2] != size_hw:
                 raise ShardError(f"expected an image of size (H, W) = {size_hw}, got {value.shape[:2]}", field=field)
         except DynamicVerseError as err:
-            raise err.with_context(file=path, scene=scene_id, frame=frame, field=field)
+            path = fs.join(self.root, idx.shard_names[idx.shard_codes[row]])
+            raise err.with_context(file=path, scene=idx.scene_ids[row], frame=int(idx.frame_index[row]), field=field)
         return value
 
     def camera(self, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -257,20 +375,23 @@ class SceneHandle(Sequence):
 
     def frame(self, index: int, modalities: Sequence[str] | None = None) -> Frame:
         """Frame ``index`` with the requested optional fields (default: all the scene has)."""
-        if not 0 <= index < len(self._rows):
-            raise IndexError(f"scene {self.info.id} has {len(self._rows)} frames, asked for {index}")
-        row = self._rows[index]
+        return self.frames([index], modalities)[0]
+
+    def frames(self, indices: Sequence[int], modalities: Sequence[str] | None = None) -> list[Frame]:
+        """Frames ``indices`` (in that order) with the requested optional fields (default: all the
+        scene has), read together (:meth:`Dataset.read_frames`)."""
         wanted = self.info.modalities if modalities is None else tuple(m for m in modalities if m in self.info.modalities)
-        size = (self.info.height, self.info.width)
-        K, cam2world, timestamp = self.dataset.camera(row)
-        rgb = self.dataset.read_field(row, "rgb", size)
-        fields = {name: self.dataset.read_field(row, name, size) for name in wanted}
-        if "instance_mask" in fields:
-            fields["instance_mask"] = hide_objects(fields["instance_mask"], self.dataset.hidden_objects(self.info.id))
-        try:
-            return Frame(index=index, timestamp=timestamp, rgb=rgb, K=K, cam2world=cam2world, **fields)
-        except SchemaError as err:
-            raise err.with_context(file=fs.join(self.dataset.root, layout.FRAMES), scene=self.info.id)
+        indices = [int(i) for i in indices]
+        decoded = self.dataset.read_frames(self.info.id, indices, ("rgb", *wanted))
+        K, cam2world, timestamp = self.dataset.camera(np.asarray([self._rows[i] for i in indices], dtype=np.int64))
+        frames = []
+        for n, index in enumerate(indices):
+            fields = {name: decoded[name][n] for name in wanted}
+            try:
+                frames.append(Frame(index=index, timestamp=timestamp[n], rgb=decoded["rgb"][n], K=K[n], cam2world=cam2world[n], **fields))
+            except SchemaError as err:
+                raise err.with_context(file=fs.join(self.dataset.root, layout.FRAMES), scene=self.info.id)
+        return frames
 
 
 class _FrameIndex:
