@@ -21,11 +21,14 @@ import warnings
 
 
 def dataset_digest(out: str) -> str:
-    """sha256 over the dataset's shards and catalog files (not the build's working folders)."""
+    """sha256 over the dataset's shards and catalog files (not the per-scene tables, whose rows
+    carry times, nor the build's working folders)."""
+    from dynamicverse.io.records import EXCLUSIONS, FAILURES
+
     h = hashlib.sha256()
     for name in sorted(os.listdir(out)):
         path = os.path.join(out, name)
-        if os.path.isfile(path) and name.endswith((".tar", ".parquet")) and name != "failures.parquet":
+        if os.path.isfile(path) and name.endswith((".tar", ".parquet")) and name not in (FAILURES, EXCLUSIONS):
             with open(path, "rb") as f:
                 h.update(name.encode() + f.read())
     return h.hexdigest()
