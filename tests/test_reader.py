@@ -76,3 +76,23 @@ def test_open_over_http_with_range_requests(catalog_dir):
         remote = ds.scene("street-car")[2]
         local = open_dataset(catalog_dir).scene("street-car")[2]
         assert np.array_equal(remote.rgb, local.rgb) and np.array_equal(remote.depth, local.depth)
+
+
+def test_read_frames_reads_neighbouring_members_together_and_gives_what_read_field_gives(catalog_dir):
+    ds = open_dataset(catalog_dir)
+    rows = ds.frame_rows("room-cat")
+    fields = ("rgb", "depth", "instance_mask", "camera")
+    reads = []
+    original = ds._reader.read
+    ds._reader.read = lambda path, offset, size: reads.append(size) or original(path, offset, size)
+    batch = ds.read_frames("room-cat", [5, 1, 2, 1], fields)
+    assert len(reads) == 1  # the toy frames are small: frames 1 to 5 lie within JOIN_GAP_BYTES of each other
+    for field in fields:
+        for n, i in enumerate([5, 1, 2, 1]):
+            single = ds.read_field(rows[i], field)
+            if field == "camera":
+                assert batch[field][n].keys() == single.keys() and np.array_equal(batch[field][n]["K"], single["K"])
+            else:
+                assert batch[field][n].dtype == single.dtype and np.array_equal(batch[field][n], single)
+    with pytest.raises(IndexError, match="has 8 frames, asked for 8"):
+        ds.read_frames("room-cat", [0, 8], fields)

@@ -2,7 +2,8 @@
 
 ``export PATH -o QUEUE`` writes ``QUEUE/items.csv`` (one row per caption and object mask),
 preview images and an empty ``QUEUE/decisions.csv``; ``apply PATH DECISIONS`` records the
-accept / edit / reject decisions in ``PATH/review.parquet`` (see :mod:`dynamicverse.review`).
+accept / edit / reject decisions in ``PATH/review.parquet`` (see :mod:`dynamicverse.review`; what
+readers then serve is :mod:`dynamicverse.io.review`).
 """
 
 from __future__ import annotations
