@@ -64,7 +64,7 @@ def refined(request):
 def test_reduces_static_absrel(refined):
     s, st = refined
     before, after = s.absrel(s.input, ~s.dyn), s.absrel(st.depth, ~s.dyn)
-    # measured: translation 0.092 -> 0.048, orbit 0.098 -> 0.053
+    # measured (regularization 30, the default): translation 0.092 -> 0.057, orbit 0.098 -> 0.043
     assert after < 0.7 * before, (before, after)
     assert st.timings["flow_refine"] > 0
 
@@ -105,3 +105,25 @@ def test_helpers():
     uv = np.array([[50.0, 40.0], [60.0, 40.0]])
     flow, z = flow_refine.induced_flow(uv, np.array([2.0, 4.0]), K, np.eye(3), np.array([0.2, 0, 0]))
     assert np.allclose(flow, [[10.0, 0], [5.0, 0]]) and np.allclose(z, [2, 4])
+
+
+def test_hand_written_flow_jacobian_matches_autodiff():
+    import torch
+
+    from dynamicverse.geometry.lie import so3_exp
+    from dynamicverse.reconstruction.solver import autodiff_linearization
+
+    rng = np.random.default_rng(3)
+    B = 40
+    inputs = [torch.tensor(rng.normal(0, 0.1, (B, 1))) for _ in range(4)]
+    w = rng.uniform(0, 1, (B, 4))
+    R = so3_exp(torch.tensor(rng.normal(0, 0.05, (B, 3)))).reshape(B, 9)
+    data = (torch.tensor(w / w.sum(1, keepdims=True)), torch.tensor(rng.uniform(0, 200, (B, 2))),
+            torch.tensor(rng.uniform(2, 6, B)), R, torch.tensor(rng.normal(0, 0.1, (B, 3))),
+            torch.tensor([[180.0, 185.0]] * B, dtype=torch.float64), torch.tensor([[112.0, 64.0]] * B, dtype=torch.float64),
+            torch.tensor(rng.uniform(0, 200, (B, 2))))
+    r_auto, j_auto = autodiff_linearization(flow_refine._flow_residual, (0, 1, 2, 3), inputs, data)
+    r_hand, j_hand = flow_refine._flow_linearization(*inputs, *data)
+    assert torch.allclose(r_auto, r_hand)
+    for a, h in zip(j_auto, j_hand):
+        assert a.shape == h.shape == (B, 2, 1) and torch.allclose(a, h, atol=1e-9)

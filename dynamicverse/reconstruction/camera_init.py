@@ -1,8 +1,9 @@
 """Stage 2: coarse camera initialisation (paper eq. 2).
 
 Static tracks are lifted to 3D with the depth prior at frame t and reprojected into every
-other frame t' of a sliding window (all ordered pairs within ``window`` frames); poses and
-the shared focal lengths minimise that reprojection error plus the camera smoothness prior.
+other frame t' of a sliding window (all ordered pairs within ``window`` frames, at most
+:data:`MAX_PAIR_RESIDUALS` of them); poses and the shared focal lengths minimise that
+reprojection error plus the camera smoothness prior and the prior on log focal length.
 The solve starts from poses chained by PnP between consecutive frames.
 """
 

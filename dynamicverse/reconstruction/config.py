@@ -63,7 +63,8 @@ class CameraInitConfig:
     """Stage 2: poses and shared focal lengths from tracks lifted with the depth prior."""
 
     window: int = 5
-    """Residuals over all ordered frame pairs within a sliding window of this many frames."""
+    """Residuals over all ordered frame pairs within a sliding window of this many frames (at
+    most ``camera_init.MAX_PAIR_RESIDUALS`` of them, a seeded random subsample beyond)."""
     smoothness_weight: float = 1.0
     """Weight of the camera smoothness prior (relative to one pixel of reprojection error)."""
     optimize_focal: bool = True
@@ -79,7 +80,9 @@ class CameraInitConfig:
     video (largest rotation between any frame and the first): only rotation makes focal length
     visible in the flow, and below this the estimate follows the prior's errors instead."""
     loss: str = "huber"
-    """Robust loss of scipy.optimize.least_squares: "linear", "huber", "soft_l1", "cauchy"."""
+    """Robust loss of the reprojection residuals, applied by the solver's iteratively reweighted
+    least squares (:func:`dynamicverse.reconstruction.solver.robust_weight`): "linear",
+    "huber", "soft_l1" or "cauchy"."""
     loss_scale_px: float = 2.0
     """Residual scale at which the robust loss bends, pixels."""
     max_iterations: int = 60

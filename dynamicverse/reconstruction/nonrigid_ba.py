@@ -8,8 +8,11 @@ energy is
 
 * ``C_NR``: reprojection ``pi_K(X_{k,t}, xi_t) - Z_{k,t}`` (pixels, robust loss);
 * ``C_arap``: for neighbour pairs (k, m) (kNN in 3D, :func:`arap_edges`) and consecutive frames
-  t, t+1 where all four points exist, ``w_arap (|X_{k,t} - X_{m,t}| - |X_{k,t+1} - X_{m,t+1}|)``;
-* ``C_smooth``: ``w_smooth (X_{k,t} - X_{k,t+1})`` for consecutive visible frames;
+  t, t+1 where all four points exist, ``w_arap 2 (d_t - d_{t+1}) / (d_t + d_{t+1})`` with
+  ``d_t = |X_{k,t} - X_{m,t}|``: the paper's distance change, divided by the mean distance so
+  that it is scale-invariant (see ``_make_arap``);
+* ``C_smooth``: ``w_smooth (X_{k,t} - X_{k,t+1}) / zbar`` for consecutive visible frames, with
+  ``zbar`` the mean camera depth of the two points (scale-invariant likewise);
 * a log-depth anchor ``w_d (log z_cam(X_{k,t}) - log d_{k,t})`` -- an ADDITION to the paper:
   reprojection fixes each point only up to its depth along the viewing ray and the motion
   priors are relative, so without it the solve can slide (or shrink) the object along the rays.

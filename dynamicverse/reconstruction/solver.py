@@ -4,10 +4,21 @@ Problems are built from *residual blocks*: batches of residuals of one form, eac
 depending on a few rows of a few variables (a frame's pose, a point, the focal lengths).
 Residual functions are written for one residual and evaluated batched with
 ``torch.func.vmap``; their Jacobians come from ``torch.func.jacfwd`` the same way, so every
-stage states its cost once and gets exact derivatives. The Jacobian is assembled as a
-``scipy.sparse`` matrix and each LM step solves the damped normal equations with a sparse
-LU factorisation (SuperLU with COLAMD ordering), which exploits the block structure of BA
-(point blocks couple only through cameras) without hand-written Schur complements.
+stage states its cost once and gets exact derivatives. Hot residuals may also pass a
+hand-written batched linearisation (``jac=`` of :meth:`Problem.add`), which must agree with
+the autodiff Jacobian; the residual function still gives the costs.
+
+The Jacobian is assembled as a ``scipy.sparse`` matrix. Each LM step solves the damped normal
+equations in one of three ways (:func:`solve`):
+
+- with ``eliminate`` naming a variable whose rows no residual couples to each other (the
+  points of BA, which couple only through cameras and focal lengths),
+  :class:`SchurEquations` eliminates it by the Schur complement: a small dense system in the
+  other variables, then back-substitution through the per-point blocks;
+- otherwise :class:`NormalEquations` by a sparse LU factorisation (SuperLU with COLAMD
+  ordering);
+- or, with ``linear_solver="cg"`` (large systems whose LU fills in badly, such as the
+  ARAP-coupled non-rigid points), by truncated block-Jacobi preconditioned conjugate gradients.
 
 Poses are *manifold* variables (kind ``"se3"``): they are stored as world-to-camera
 ``[R (9, row-major), t (3)]`` references, residual functions receive the reference row and a
@@ -20,7 +31,7 @@ Robust losses follow iteratively reweighted least squares: each iteration weight
 residual component ``r`` by ``rho'(r^2 / s^2)`` for the loss ``rho`` at scale ``s``.
 
 Residual and Jacobian evaluation run on ``device`` (CPU by default, a GPU when given); the
-sparse solve runs on the CPU.
+linear solves run on the CPU.
 """
 
 from __future__ import annotations

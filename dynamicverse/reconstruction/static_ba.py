@@ -2,8 +2,11 @@
 
 Poses, static 3D points and the shared focal lengths are solved jointly: reprojection error
 of every visible observation of the static tracks, under a robust loss, plus the adaptive
-camera smoothness prior. Points start from the depth prior lifted with the stage-2 cameras
-(median over the track's observations). After the solve, observations reprojecting worse
+camera smoothness prior, the prior on log focal length and (when the depth prior is
+informative) a log-depth anchor of each point to the prior (``depth_prior_sigma``, an addition
+to the paper). The points are eliminated by the Schur complement in each step
+(:class:`~dynamicverse.reconstruction.solver.SchurEquations`). Points start from the depth
+prior lifted with the stage-2 cameras (median over the track's observations). After the solve, observations reprojecting worse
 than ``outlier_threshold_px`` are removed (and tracks left with fewer than two) and the rest
 re-solved; tracks too short for the joint solve are then triangulated with the cameras fixed.
 Finally the solution is put back on the prior's metric scale (:func:`prior_scale_ratio`).
