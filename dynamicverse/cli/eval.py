@@ -1,17 +1,10 @@
 """``dynamicverse eval depth|pose|intrinsics``: score predictions against ground truth files.
 
-Inputs (see ``docs/evaluation.md``):
-
-* depth: an ``.npz`` holding a (T, H, W) array (or (T, 1, H, W)), an ``.npy``, or a folder of
-  per-frame ``.npy`` / ``.png`` (uint16, ``value / --png-scale``) / ``.dpt`` files, sorted by name.
-  A prediction of another resolution is resized to the ground truth's (bilinear).
-* pose: a text trajectory, detected by its column count: 8 = TUM (``timestamp tx ty tz qx qy
-  qz qw``, camera-to-world), 12 = KITTI (3x4 camera-to-world per line); or a folder of Sintel
-  ``.cam`` files. When both files are TUM, poses are associated by timestamp.
-* intrinsics: ``.npy`` / ``.npz`` / ``.txt`` with (T, 3, 3) / (3, 3) matrices, rows of 9
-  (flattened K), 4 (fx fy cx cy) or 2 (fx fy) numbers; or a folder of Sintel ``.cam`` files.
-* any of them: a dynamicverse dataset (a folder with ``manifest.json``); ``--scene`` picks the
-  scene when it holds several. Depth, poses (with timestamps) and intrinsics come from it.
+Inputs (see ``docs/evaluation.md``) are files, folders or dynamicverse datasets, read by
+:mod:`dynamicverse.io.formats.inputs` (its suffix tables say which file types are read how);
+``--scene`` picks the scene of a dataset that holds several. A depth prediction of another
+resolution is resized to the ground truth's (bilinear); when both trajectories are TUM files,
+poses are associated by timestamp.
 
 Prints a table and optionally writes ``--json`` with the keys that apply among ``ate``,
 ``rpe_trans``, ``rpe_rot``, ``abs_rel``, ``delta1``, ``afe``, ``rfe``; ``--plot`` (pose) draws
@@ -99,92 +92,6 @@ def _table(title: str, header: list[str], row: list[str]) -> str:
 # ----------------------------------------------------------------------------- depth
 
 
-def _dataset_scene(path: str, scene_id: str | None, field: str):
-    """The scene's :class:`~dynamicverse.io.reader.SceneHandle` when ``path`` is a dynamicverse
-    dataset (a folder with ``manifest.json``), else ``None``."""
-    from dynamicverse.errors import EvaluationError
-    from dynamicverse.io.reader import open_dataset
-
-    if not (Path(path) / "manifest.json").is_file():
-        return None
-    ds = open_dataset(path)
-    if scene_id is None:
-        if len(ds) != 1:
-            raise EvaluationError(f"dataset holds {len(ds)} scenes; pick one with --scene", file=str(path), field=field)
-        scene_id = ds.scene_ids[0]
-    if scene_id not in ds.scene_ids:
-        raise EvaluationError(f"no scene {scene_id!r} in the dataset", file=str(path), field=field)
-    return ds.scene(scene_id)
-
-
-def load_depth_video(path: str, png_scale: float, field: str, scene_id: str | None = None):
-    """(T, H, W) float64 depth in metres from a dataset, an .npz/.npy/.png/.dpt file or a folder
-    of per-frame files (see the module docstring); PNG values are divided by ``png_scale``."""
-    import numpy as np
-
-    from dynamicverse.errors import EvaluationError, FormatError
-
-    scene = _dataset_scene(path, scene_id, field)
-    if scene is not None:
-        if "depth" not in scene.info.modalities:
-            raise EvaluationError("the dataset's scene has no depth", file=str(path), scene=scene.info.id, field=field)
-        return np.stack([scene.frame(i, ["depth"]).depth for i in range(len(scene))])
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: no such file or folder")
-    if p.is_dir():
-        files = sorted(f for f in p.iterdir() if f.suffix.lower() in (".npy", ".png", ".dpt"))
-        if not files:
-            raise EvaluationError("folder holds no .npy, .png or .dpt depth files", file=str(p), field=field)
-        kinds = {f.suffix.lower() for f in files}
-        if len(kinds) > 1:
-            raise EvaluationError(f"folder mixes depth file types {sorted(kinds)}", file=str(p), field=field)
-        frames = [_load_depth_frame(f, png_scale, field) for f in files]
-        bad = next((f for f, fr in zip(files, frames) if fr.ndim != 2), None)
-        if bad is not None:
-            raise FormatError("expected one (H, W) depth frame per file", file=str(bad), field=field)
-        shapes = {fr.shape for fr in frames}
-        if len(shapes) > 1:
-            raise EvaluationError(f"frames differ in size: {sorted(shapes)}", file=str(p), field=field)
-        return np.stack(frames)
-    suffix = p.suffix.lower()
-    if suffix == ".npz":
-        with np.load(p, allow_pickle=False) as z:
-            keys = list(z.files)
-            key = keys[0] if len(keys) == 1 else next((k for k in ("depth", "disparity", "pred") if k in keys), None)
-            if key is None:
-                raise FormatError(f"several arrays {keys}; expected one, or one named depth/disparity", file=str(p))
-            arr = np.asarray(z[key], dtype=np.float64)
-    elif suffix in (".npy", ".png", ".dpt"):
-        arr = _load_depth_frame(p, png_scale, field)
-    else:
-        raise EvaluationError(f"unsupported depth input {suffix!r} (expected .npz, .npy, .png, .dpt or a folder)", file=str(p))
-    if arr.ndim == 4 and arr.shape[1] == 1:
-        arr = arr[:, 0]
-    if arr.ndim == 2:
-        arr = arr[None]
-    if arr.ndim != 3:
-        raise EvaluationError(f"expected a (T, H, W) depth array, got shape {arr.shape}", file=str(p), field=field)
-    return arr
-
-
-def _load_depth_frame(path: Path, png_scale: float, field: str):
-    import numpy as np
-
-    from dynamicverse.io.formats._common import read_png
-    from dynamicverse.io.formats.sintel import read_dpt
-
-    suffix = path.suffix.lower()
-    if suffix == ".dpt":
-        return read_dpt(path).astype(np.float64)
-    if suffix == ".png":
-        return read_png(path, dtype=np.uint16, field=field).astype(np.float64) / png_scale
-    arr = np.load(path, allow_pickle=False)
-    if arr.ndim == 3 and arr.shape[0] == 1:
-        arr = arr[0]
-    return np.asarray(arr, dtype=np.float64)
-
-
 def _resize_video(video, shape):
     import cv2
     import numpy as np
@@ -199,6 +106,7 @@ def _run_depth(args) -> dict:
     import dataclasses
 
     from dynamicverse.eval.protocols import get_protocol
+    from dynamicverse.io.formats.inputs import read_depth_video
 
     protocol = get_protocol(args.protocol, "depth")
     overrides = {
@@ -210,8 +118,8 @@ def _run_depth(args) -> dict:
         overrides["clip"] = (protocol.clip[0], args.max_depth)
     protocol = dataclasses.replace(protocol, **overrides)
     scale = args.png_scale or PNG_SCALES.get(args.protocol, 1000.0)
-    pred = load_depth_video(args.pred, scale, "pred", args.scene)
-    gt = load_depth_video(args.gt, scale, "gt", args.scene)
+    pred = read_depth_video(args.pred, scale, "pred", args.scene)
+    gt = read_depth_video(args.gt, scale, "gt", args.scene)
     if pred.shape[1:] != gt.shape[1:]:
         print(f"note: resizing prediction {pred.shape[1:]} to ground truth {gt.shape[1:]}", file=sys.stderr)
         pred = _resize_video(pred, gt.shape[1:])
@@ -239,42 +147,17 @@ def _run_depth(args) -> dict:
 # ----------------------------------------------------------------------------- pose
 
 
-def _load_poses(path: str, field: str, scene_id: str | None = None):
-    """``(cam2world (N, 4, 4), timestamps (N,) or None)`` from a TUM/KITTI file, a .cam folder or a dataset."""
-    from dynamicverse.errors import FormatError
-    from dynamicverse.io.formats._common import read_text_rows
-    from dynamicverse.io.formats.kitti import read_kitti_poses
-    from dynamicverse.io.formats.sintel import read_sintel_sequence_cameras
-    from dynamicverse.io.formats.tum import read_tum_trajectory
-
-    scene = _dataset_scene(path, scene_id, field)
-    if scene is not None:
-        _, cam2world, timestamps = scene.cameras()
-        return cam2world, timestamps
-    p = Path(path)
-    if p.is_dir():
-        return read_sintel_sequence_cameras(p)[1], None
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: no such file or folder")
-    rows = read_text_rows(p, (8, 12), field="poses")
-    if not rows:
-        raise FormatError("no poses in file", file=str(p), field="poses")
-    if len(rows[0]) == 8:
-        ts, T = read_tum_trajectory(p)
-        return T, ts
-    return read_kitti_poses(p), None
-
-
 def _run_pose(args) -> dict:
     import dataclasses
 
     from dynamicverse.eval.protocols import get_protocol
+    from dynamicverse.io.formats.inputs import read_poses
 
     protocol = get_protocol(args.protocol, "pose")
     overrides = {k: v for k, v in (("align", args.align), ("rpe_delta", args.delta)) if v is not None}
     protocol = dataclasses.replace(protocol, **overrides)
-    est, te = _load_poses(args.pred, "pred", args.scene)
-    ref, tr = _load_poses(args.gt, "gt", args.scene)
+    est, te = read_poses(args.pred, "pred", args.scene)
+    ref, tr = read_poses(args.gt, "gt", args.scene)
     if te is None or tr is None:
         te = tr = None
     ev = protocol.evaluate(est, ref, est_timestamps=te, ref_timestamps=tr)
@@ -327,50 +210,10 @@ def _plot_trajectories(path: str, ev, ref) -> None:
 # ----------------------------------------------------------------------------- intrinsics
 
 
-def _load_intrinsics(path: str, field: str, scene_id: str | None = None):
-    import numpy as np
-
-    from dynamicverse.errors import FormatError
-    from dynamicverse.io.formats.sintel import read_sintel_sequence_cameras
-
-    scene = _dataset_scene(path, scene_id, field)
-    if scene is not None:
-        return scene.cameras()[0]
-    p = Path(path)
-    if p.is_dir():
-        return read_sintel_sequence_cameras(p)[0]
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: no such file or folder")
-    suffix = p.suffix.lower()
-    if suffix == ".npy":
-        arr = np.load(p, allow_pickle=False)
-    elif suffix == ".npz":
-        with np.load(p, allow_pickle=False) as z:
-            keys = list(z.files)
-            key = keys[0] if len(keys) == 1 else next((k for k in ("K", "intrinsics") if k in keys), None)
-            if key is None:
-                raise FormatError(f"several arrays {keys}; expected one, or one named K/intrinsics", file=str(p))
-            arr = z[key]
-    else:
-        try:
-            arr = np.loadtxt(p, ndmin=2)
-        except ValueError as err:
-            raise FormatError(f"not a numeric table: {err}", file=str(p)) from None
-    arr = np.asarray(arr, dtype=np.float64)
-    if arr.ndim == 2 and arr.shape == (3, 3) and suffix not in (".npy", ".npz") and arr[2, 2] == 1 and arr[2, 0] == 0:
-        return arr  # one 3x3 matrix written as three text rows
-    if arr.ndim == 2 and arr.shape[1] == 9:
-        return arr.reshape(-1, 3, 3)
-    if arr.ndim == 2 and arr.shape[1] == 4:
-        return arr[:, :2]
-    if (arr.ndim in (1, 2) and arr.shape[-1] == 2) or (arr.ndim in (2, 3) and arr.shape[-2:] == (3, 3)):
-        return arr
-    raise FormatError(f"cannot read intrinsics of shape {arr.shape}", file=str(p))
-
-
 def _run_intrinsics(args) -> dict:
     from dynamicverse.eval.intrinsics import focal_errors
+    from dynamicverse.io.formats.inputs import read_intrinsics
 
-    r = focal_errors(_load_intrinsics(args.pred, "pred", args.scene), _load_intrinsics(args.gt, "gt", args.scene))
+    r = focal_errors(read_intrinsics(args.pred, "pred", args.scene), read_intrinsics(args.gt, "gt", args.scene))
     print(_table("Intrinsics (focal length)", ["AFE [px]", "RFE %", "frames"], [f"{r.afe:.2f}", f"{100 * r.rfe:.2f}", str(r.num_frames)]))
     return {"afe": r.afe, "rfe": r.rfe}

@@ -20,14 +20,14 @@ def run(args) -> int:
 
     import numpy as np
 
-    from dynamicverse.cli.eval import load_depth_video
     from dynamicverse.errors import ReconstructionError
     from dynamicverse.io.atomic import write_bytes_atomic
+    from dynamicverse.io.formats.inputs import read_depth_video
     from dynamicverse.io.formats.tum import write_tum_trajectory
     from dynamicverse.reconstruction.api import load_frames, reconstruct
 
     frames = load_frames(args.frames)
-    depth = load_depth_video(args.depth, 1000.0, "depth") if args.depth else None
+    depth = read_depth_video(args.depth, 1000.0, "depth") if args.depth else None
     K = None
     if args.intrinsics:
         try:

@@ -10,6 +10,8 @@ One module per format; every function returns numpy arrays in the library's conv
 * :mod:`~dynamicverse.io.formats.bonn`: Bonn RGB-D Dynamic (TUM layout).
 * :mod:`~dynamicverse.io.formats.tartanair`: NED ``pose_left.txt`` and ``.npy`` depth.
 * :mod:`~dynamicverse.io.formats.sevenscenes`: 7-Scenes frames (millimetre depth, 4x4 poses).
+* :mod:`~dynamicverse.io.formats.inputs`: depth videos, trajectories and intrinsics from whichever
+  file, folder or dataset a user names (the CLI's inputs), each file's reader looked up by suffix.
 
 Importing this package is cheap; OpenCV loads when a PNG is first read.
 """
