@@ -24,24 +24,25 @@ def staging_dir(out: str) -> str:
 
 
 def assemble(out: str, scenes, *, rgb_format: str, max_shard_bytes: int):
-    """Write the given ``(scene_id, dataset)`` pairs, in order, as ``out``'s dataset.
+    """Write the given ``(scene_id, dataset or its folder)`` pairs, in order, as ``out``'s dataset.
 
-    Each dataset is a :class:`~dynamicverse.io.reader.Dataset` opened as stored
-    (``open_dataset(path, review=False)``): copying takes the catalog as written, not a human
-    review of it, whose rejected objects would no longer match the copied masks. ``scenes``
-    may be a generator, so that each part is opened only when its turn comes.
+    A folder is opened when its turn comes, as stored (``review=False``): copying takes the
+    catalog as written, not a human review of it, whose rejected objects would no longer
+    match the copied masks; a :class:`~dynamicverse.io.reader.Dataset` passed in should be
+    opened so too.
 
     Members are copied as stored (:meth:`~dynamicverse.io.writer.ShardWriter.copy_scene`) into
     a staging folder, which is then installed. Returns the
     :class:`~dynamicverse.io.writer.WriteReport`.
     """
+    from dynamicverse.io.reader import as_dataset
     from dynamicverse.io.writer import ShardWriter
 
     staging = staging_dir(out)
     shutil.rmtree(staging, ignore_errors=True)
     with ShardWriter(staging, rgb_format=rgb_format, max_shard_bytes=max_shard_bytes) as writer:
         for scene_id, dataset in scenes:
-            writer.copy_scene(dataset, scene_id)
+            writer.copy_scene(as_dataset(dataset, review=False), scene_id)
     install(staging, out)
     return writer.report
 

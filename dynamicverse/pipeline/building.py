@@ -24,13 +24,11 @@ build. The two per-scene tables are :mod:`dynamicverse.io.records`. See docs/pip
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import shutil
 import time
 import warnings
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 from dynamicverse.errors import CatalogError, DatasetExistsError, SchemaError
@@ -151,7 +149,6 @@ def build(
         DatasetExistsError: ``out`` is not empty and neither ``resume`` nor ``retry_failed`` is set.
     """
     from dynamicverse.builders import get_builder
-    from dynamicverse.io.reader import open_dataset
     from dynamicverse.pipeline.config import as_pipeline_config
     from dynamicverse.pipeline.stages import default_graph
 
@@ -200,8 +197,7 @@ def build(
     finally:
         bars.close()
     tick = time.perf_counter()
-    done = [s for s in selection if part_key(out, s) == keys[s][stages[-1].name]]
-    parts = ((s, open_dataset(part_dir(out, s), review=False)) for s in done)  # as stored (see assemble)
+    parts = [(s, part_dir(out, s)) for s in selection if part_key(out, s) == keys[s][stages[-1].name]]
     written = assemble(out, parts, rgb_format=config.write.rgb_format, max_shard_bytes=config.write.max_shard_bytes)
     report.stage_seconds["assemble"] = time.perf_counter() - tick
     report.scenes, report.frames, report.bytes = written.scenes, written.frames, written.bytes
@@ -241,6 +237,7 @@ def merge(outs, out: str | os.PathLike, *, max_shard_bytes: int | None = None) -
         CatalogError: an input is neither a dataset nor a build output.
         DatasetExistsError: ``out`` is not empty.
     """
+    from dynamicverse.io.reader import as_dataset
     from dynamicverse.io.writer import DEFAULT_MAX_SHARD_BYTES
 
     start = time.perf_counter()
@@ -248,19 +245,19 @@ def merge(outs, out: str | os.PathLike, *, max_shard_bytes: int | None = None) -
     if os.path.isdir(out) and os.listdir(out):
         raise DatasetExistsError("output directory is not empty", file=out)
     inputs = [os.fspath(path) for path in outs]
-    scenes: dict[str, tuple[str, Callable]] = {}
+    scenes: dict[str, tuple[str, object]] = {}
     for path in inputs:
-        for scene_id, open_scene in _scenes_of(path):
+        for scene_id, dataset in _scenes_of(path):
             if scene_id in scenes:
                 raise SchemaError(f"scene id {scene_id!r} is in both {scenes[scene_id][0]} and {path}; merged outputs must hold different scenes",
                                   scene=scene_id, field="id")
-            scenes[scene_id] = (path, open_scene)
+            scenes[scene_id] = (path, dataset)
     ordered = [(s, scenes[s][1]) for s in sorted(scenes)]
     if max_shard_bytes is None:
         max_shard_bytes = _built_write_option(inputs, "max_shard_bytes", DEFAULT_MAX_SHARD_BYTES)
-    rgb_format = ordered[0][1]().manifest["rgb_format"] if ordered else "jpg"
+    rgb_format = as_dataset(ordered[0][1], review=False).manifest["rgb_format"] if ordered else "jpg"
     os.makedirs(os.path.join(out, STATE_DIR), exist_ok=True)
-    written = assemble(out, ((s, open_scene()) for s, open_scene in ordered), rgb_format=rgb_format, max_shard_bytes=max_shard_bytes)
+    written = assemble(out, ordered, rgb_format=rgb_format, max_shard_bytes=max_shard_bytes)
     failures = {scene: row for path in inputs for scene, row in read_failures(path).items() if scene not in scenes}
     write_failures(out, failures)
     excluded = {scene: row for path in inputs for scene, row in read_exclusions(path).items() if scene not in scenes}
@@ -270,18 +267,18 @@ def merge(outs, out: str | os.PathLike, *, max_shard_bytes: int | None = None) -
                        seconds=time.perf_counter() - start)
 
 
-def _scenes_of(path: str) -> list[tuple[str, Callable]]:
-    """``(scene_id, a function opening the dataset holding it)`` of one merge input: the input
-    itself, or the scene's part, opened as stored (see :func:`~dynamicverse.pipeline.assemble.assemble`)."""
+def _scenes_of(path: str) -> list[tuple[str, object]]:
+    """``(scene_id, dataset or part folder)`` of one merge input, a dataset opened as stored
+    (see :func:`~dynamicverse.pipeline.assemble.assemble`)."""
     from dynamicverse.io.reader import open_dataset
 
     if os.path.exists(os.path.join(path, layout.MANIFEST)):
         dataset = open_dataset(path, review=False)
-        return [(scene_id, lambda: dataset) for scene_id in dataset.scene_ids]
+        return [(scene_id, dataset) for scene_id in dataset.scene_ids]
     parts = os.path.join(path, STATE_DIR, PARTS)
     if not os.path.isdir(parts):
         raise CatalogError("neither a dataset (manifest.json) nor a build output (.dynamicverse/parts)", file=path)
-    return [(name, functools.partial(open_dataset, os.path.join(parts, name), review=False)) for name in sorted(os.listdir(parts))
+    return [(name, os.path.join(parts, name)) for name in sorted(os.listdir(parts))
             if not name.startswith(".") and os.path.exists(os.path.join(parts, name, PART_INFO))]
 
 
