@@ -15,8 +15,8 @@ import pytest
 
 from builders.synthetic import SyntheticBuilder
 from dynamicverse.boxes import (
-    Boxes,
     BoxesConfig,
+    BoxesStage,
     OrientedBox,
     box_errors,
     box_iou_3d,
@@ -29,7 +29,8 @@ from dynamicverse.boxes import (
 )
 from dynamicverse.errors import GeometryError
 from dynamicverse.models import corrupt_depth_prior
-from dynamicverse.pipeline.stages import Curate, validate_graph
+from dynamicverse.pipeline.graph import validate_graph
+from dynamicverse.pipeline.stages import CurateStage
 from dynamicverse.schemas import Boxes3D
 from dynamicverse.synthetic import build_world
 
@@ -277,7 +278,7 @@ def synthetic(tmp_path_factory):
     for seed, scene_id in enumerate(builder.scene_ids()):
         scene = builder.load_scene(scene_id)
         world = build_world(seed, **SIZE, camera_motion=scene.metadata["camera_motion"])
-        artefacts = Curate().run(scene, {})
+        artefacts = CurateStage().run(scene, {})
         artefacts["depth"] = np.stack([scene.load_depth(t) for t in range(scene.num_frames)])
         artefacts["instance_mask"] = np.stack([scene.load_instance_mask(t) for t in range(scene.num_frames)])
         truth = {str(obj.id): world.boxes(j) for j, obj in enumerate(world.objects)}
@@ -293,7 +294,7 @@ def medians(scenes, config: BoxesConfig, depth: str = "true") -> dict:
         if depth == "noisy":  # smooth per-frame scale drift and correlated noise, like a refined depth prior
             noisy, _ = corrupt_depth_prior(artefacts["depth"], world.K, world.seed, scale_drift=0.05, noise=0.03, focal_error=0.0)
             artefacts = {**artefacts, "depth": noisy}
-        for row in box_errors(Boxes(config).run(scene, artefacts)["boxes"], truth):
+        for row in box_errors(BoxesStage(config).run(scene, artefacts)["boxes"], truth):
             rows[categories[row["id"]]].append(row)
     return {cat: (np.median([r["iou"] for r in r_]), np.median([r["size_error"] for r in r_])) for cat, r_ in rows.items()}
 
@@ -318,7 +319,7 @@ def test_normals_boxes_of_the_synthetic_objects_with_noisy_depth(synthetic):
 def test_stage_output_follows_the_contract_and_reads_the_source(synthetic):
     scene, artefacts, truth, _, world = synthetic[0]
     source_only = {k: artefacts[k] for k in ("frame_indices", "timestamps", "fps")}  # depth, masks, cameras from the source
-    out = Boxes(BoxesConfig(up=UP)).run(scene, source_only)
+    out = BoxesStage(BoxesConfig(up=UP)).run(scene, source_only)
     assert out["boxes_sources"] == {"objects.boxes": "measured:boxes:v1"}
     assert set(out["boxes"]) == {"1", "2", "3"}
     visible = world.visible_frames()
@@ -328,7 +329,7 @@ def test_stage_output_follows_the_contract_and_reads_the_source(synthetic):
         Boxes3D(**entry)  # valid for the schema: positive sizes, unit quaternions
         for q in entry["rotation"]:  # gravity boxes: y axis along the configured up
             np.testing.assert_allclose(OrientedBox.from_quaternion([0, 0, 0], [1, 1, 1], q).rotation[:, 1], UP, atol=1e-9)
-    from_arrays = Boxes(BoxesConfig(up=UP)).run(scene, artefacts)["boxes"]  # the same data given as artefacts
+    from_arrays = BoxesStage(BoxesConfig(up=UP)).run(scene, artefacts)["boxes"]  # the same data given as artefacts
     for key, entry in out["boxes"].items():
         for name, value in entry.items():
             np.testing.assert_array_equal(value, from_arrays[key][name])
@@ -336,12 +337,12 @@ def test_stage_output_follows_the_contract_and_reads_the_source(synthetic):
 
 def test_stage_leaves_out_what_it_cannot_measure(synthetic):
     scene, artefacts, _, _, _ = synthetic[0]
-    assert Boxes(BoxesConfig(min_pixels=10**6)).run(scene, artefacts) == {"boxes": {}}  # too few pixels everywhere
-    only_second = Boxes().run(scene, {**artefacts, "objects": [{"id": 2, "category": "unknown", "dynamic": True}]})
+    assert BoxesStage(BoxesConfig(min_pixels=10**6)).run(scene, artefacts) == {"boxes": {}}  # too few pixels everywhere
+    only_second = BoxesStage().run(scene, {**artefacts, "objects": [{"id": 2, "category": "unknown", "dynamic": True}]})
     assert set(only_second["boxes"]) == {"2"}  # the objects artefact replaces the source's list
     masks = artefacts["instance_mask"].copy()
     masks[3][masks[3] == 2] = 0
-    gap = Boxes().run(scene, {**artefacts, "instance_mask": masks})["boxes"]["2"]["frames"]
+    gap = BoxesStage().run(scene, {**artefacts, "instance_mask": masks})["boxes"]["2"]["frames"]
     assert 3 not in gap.tolist() and len(gap) == 5
 
 
@@ -357,7 +358,7 @@ def test_world_up_comes_from_the_config_then_the_source_then_the_first_camera(sy
 
 
 def test_stage_plugs_into_a_graph_and_validates_its_config():
-    from dynamicverse.pipeline.stages import SCENE
+    from dynamicverse.pipeline.artefacts import SCENE
 
     class Producer:  # stands in for reconstruct and moving-object recovery
         name, inputs, version, num_gpus, cacheable, config = "upstream", ("source",), 1, 0, True, None
@@ -372,7 +373,7 @@ def test_stage_plugs_into_a_graph_and_validates_its_config():
         def run(self, scene, artefacts):
             return {}
 
-    validate_graph([Curate(), Producer(), Boxes(), Sink()])
+    validate_graph([CurateStage(), Producer(), BoxesStage(), Sink()])
     bad_settings = ({"orientation": "sideways"}, {"up": (0.0, 0.0, 0.0)}, {"smooth_window": 4}, {"min_pixels": 2}, {"rigid_size_quantile": 1.5})
     for bad in bad_settings:
         with pytest.raises(ValueError):

@@ -13,9 +13,11 @@ import pytest
 
 from builders.synthetic import SyntheticBuilder
 from dynamicverse.captions import describe_camera_motion
-from dynamicverse.captions.stage import Captions, CaptionsConfig, geometry_is_metric
+from dynamicverse.captions.stage import CaptionsConfig, CaptionsStage
 from dynamicverse.captions.template import measure_object, measure_scene_extent
-from dynamicverse.pipeline.stages import Curate, CurateConfig, validate_graph
+from dynamicverse.pipeline.artefacts import SceneView
+from dynamicverse.pipeline.graph import validate_graph
+from dynamicverse.pipeline.stages import CurateConfig, CurateStage
 from dynamicverse.synthetic import build_world
 from tests.chat_server import chat_server
 
@@ -33,7 +35,7 @@ def synthetic(tmp_path_factory):
 
 def _artefacts(scene, world, curate: CurateConfig | None = None) -> dict:
     """Curate's artefacts plus the true boxes of the curated frames (indices renumbered 0..T-1)."""
-    artefacts = Curate(curate).run(scene, {})
+    artefacts = CurateStage(curate).run(scene, {})
     indices = artefacts["frame_indices"]
     boxes = {}
     for j, obj in enumerate(world.objects):
@@ -49,7 +51,7 @@ def _artefacts(scene, world, curate: CurateConfig | None = None) -> dict:
 def test_template_captions_of_a_synthetic_scene_follow_the_truth(synthetic):
     scene, world = synthetic
     artefacts = _artefacts(scene, world)
-    out = Captions().run(scene, artefacts)
+    out = CaptionsStage().run(scene, artefacts)
     captions, sources = out["captions"], out["captions_sources"]
     assert sources == {
         "captions.objects": "template:object_caption:v1", "captions.scene": "template:scene_caption:v1",
@@ -81,7 +83,7 @@ def test_template_captions_on_subsampled_frames_and_selected_levels(synthetic):
     scene, world = synthetic
     artefacts = _artefacts(scene, world, CurateConfig(fps=5.0))
     assert len(artefacts["frame_indices"]) == 6
-    out = Captions(CaptionsConfig(levels=("camera", "objects"))).run(scene, artefacts)
+    out = CaptionsStage(CaptionsConfig(levels=("camera", "objects"))).run(scene, artefacts)
     assert out["captions"]["scene"] is None and out["captions"]["summary"] is None
     assert set(out["captions_sources"]) == {"captions.camera", "captions.objects"}
     assert "throughout the clip (0.0-1.0 s)" in out["captions"]["camera"] or "From 0.0 s" in out["captions"]["camera"]
@@ -91,9 +93,9 @@ def test_template_captions_on_subsampled_frames_and_selected_levels(synthetic):
 def test_geometry_without_a_depth_prior_gives_captions_without_metric_numbers(synthetic):
     scene, world = synthetic
     sources = "dynamic_ba:depth_prior=constant:1,tracker=lucas_kanade,flow=dis,masks=source"
-    artefacts = {**_artefacts(scene, world), "geometry_sources": {"cam2world": sources, "depth": sources}}
-    assert not geometry_is_metric(artefacts) and geometry_is_metric({"geometry_sources": {"cam2world": "ground_truth:synthetic"}})
-    captions = Captions().run(scene, artefacts)["captions"]
+    artefacts = {**_artefacts(scene, world), "geometry_sources": {"cam2world": sources, "depth": sources}, "geometry_metric": np.False_}
+    assert not SceneView(scene, artefacts).geometry_metric and SceneView(scene, {"geometry_sources": {"cam2world": "ground_truth:synthetic"}}).geometry_metric
+    captions = CaptionsStage().run(scene, artefacts)["captions"]
     assert " m/s" not in captions["summary"] and " m)" not in captions["summary"] and "spans about" not in captions["scene"]
     assert captions["objects"]["1"].startswith("The box #1 is seen from 0.0 s to 1.1 s. It moves")
     assert "deg/s" in captions["camera"]  # rotations keep their speeds
@@ -101,24 +103,24 @@ def test_geometry_without_a_depth_prior_gives_captions_without_metric_numbers(sy
 
 def test_objects_without_boxes_and_the_objects_artefact(synthetic):
     scene, world = synthetic
-    artefacts = {**Curate().run(scene, {}), "objects": [{"id": 4, "category": "unknown", "dynamic": True}]}
-    out = Captions().run(scene, artefacts)
+    artefacts = {**CurateStage().run(scene, {}), "objects": [{"id": 4, "category": "unknown", "dynamic": True}]}
+    out = CaptionsStage().run(scene, artefacts)
     assert out["captions"]["objects"] == {"4": "The object is a moving object whose 3D extent was not measured."}
     assert out["captions"]["scene"].startswith("The scene shows an object. The visible scene")
 
 
 def test_the_stage_declares_what_it_reads_and_writes():
-    stage = Captions()
+    stage = CaptionsStage()
     assert stage.outputs == ("captions", "captions_sources") and stage.num_gpus == 0 and stage.cacheable
-    assert Captions(CaptionsConfig(backend="transformers:/m", backend_options={"device": "cuda:0"})).num_gpus == 1
-    validate_graph([Curate(), _Producer(), stage, _Sink()])
+    assert CaptionsStage(CaptionsConfig(backend="transformers:/m", backend_options={"device": "cuda:0"})).num_gpus == 1
+    validate_graph([CurateStage(), _Producer(), stage, _Sink()])
 
 
 class _Producer:
     """Stands for reconstruct, moving-object recovery and the boxes stage in the graph check."""
 
     name, inputs, version, num_gpus, cacheable, config = "upstream", ("source",), 1, 0, True, None
-    outputs = ("K", "cam2world", "depth", "objects", "instance_mask", "boxes")
+    outputs = ("K", "cam2world", "depth", "geometry_metric", "objects", "instance_mask", "boxes")
 
     def run(self, scene, artefacts):  # pragma: no cover - never run
         return {}
@@ -172,12 +174,12 @@ def test_model_captions_end_to_end(synthetic):
     with chat_server() as server:
         server.reply(*objects, scene_reply, '{"summary": "In a room, two boxes and a blob move while the camera circles."}')
         config = CaptionsConfig(backend=f"openai:{server.url}:test-vlm", num_frames=4, object_frames=3, image_side=32)
-        out = Captions(config).run(scene, artefacts)
+        out = CaptionsStage(config).run(scene, artefacts)
     captions, sources = out["captions"], out["captions_sources"]
     assert captions["objects"] == {"1": "A red box tumbles to the left.", "2": "A box spins.", "3": "A soft blob wobbles."}
     assert captions["scene"] == "Two boxes and a blob move around a room."  # the reasoning is dropped
     assert captions["summary"] == "In a room, two boxes and a blob move while the camera circles."
-    assert captions["camera"] == Captions().run(scene, artefacts)["captions"]["camera"]  # measured, not asked
+    assert captions["camera"] == CaptionsStage().run(scene, artefacts)["captions"]["camera"]  # measured, not asked
     assert sources == {
         "captions.objects": "openai:test-vlm:prompt=object_caption.v1", "captions.scene": "openai:test-vlm:prompt=scene_caption.v1",
         "captions.camera": "template:camera_motion:v1", "captions.summary": "openai:test-vlm:prompt=caption_rephrase.v1",
@@ -222,7 +224,7 @@ def test_model_captions_with_a_dam_object_server_a_model_camera_and_a_retry(synt
             backend=f"openai:{server.url}:vlm", object_backend=f"openai:{server.url}:dam", mask_mode="rgba",
             camera="model", object_frames=2, num_frames=2, image_side=48, retries=1,
         )
-        out = Captions(config).run(scene, artefacts)
+        out = CaptionsStage(config).run(scene, artefacts)
     requests = server.requests
     assert [r["body"]["model"] for r in requests] == ["dam"] * 4 + ["vlm"] * 3
     retry = requests[1]["body"]["messages"]
@@ -232,7 +234,7 @@ def test_model_captions_with_a_dam_object_server_a_model_camera_and_a_retry(synt
     first_visible = next(t for t in range(12) if np.any(scene.load_instance_mask(t) == 1))
     assert np.array_equal(rgba[..., 3] > 0, scene.load_instance_mask(first_visible) == 1)  # the mask in alpha
     camera_prompt = _prompt(requests[4])
-    measured = Captions().run(scene, artefacts)["captions"]["camera"]
+    measured = CaptionsStage().run(scene, artefacts)["captions"]["camera"]
     assert f"A measurement of the camera trajectory from 3D reconstruction says: {measured}" in camera_prompt
     assert out["captions"]["camera"] == "The camera circles the room, turning left."
     assert out["captions_sources"]["captions.objects"] == "openai:dam:prompt=object_caption.v1"
@@ -244,9 +246,9 @@ def test_a_model_backend_asked_only_for_the_measured_camera_caption_sends_nothin
     scene, world = synthetic
     with chat_server() as server:
         config = CaptionsConfig(backend=f"openai:{server.url}:vlm", levels=("camera",))
-        out = Captions(config).run(scene, _artefacts(scene, world))
+        out = CaptionsStage(config).run(scene, _artefacts(scene, world))
     assert server.requests == [] and out["captions_sources"] == {"captions.camera": "template:camera_motion:v1"}
-    assert out["captions"]["camera"] == Captions().run(scene, _artefacts(scene, world))["captions"]["camera"]
+    assert out["captions"]["camera"] == CaptionsStage().run(scene, _artefacts(scene, world))["captions"]["camera"]
 
 
 def test_a_model_that_never_answers_in_json_fails_the_scene(synthetic):
@@ -257,4 +259,4 @@ def test_a_model_that_never_answers_in_json_fails_the_scene(synthetic):
         server.reply("no", "still no")
         config = CaptionsConfig(backend=f"openai:{server.url}:vlm", levels=("objects",), retries=1)
         with pytest.raises(ReplyParseError, match="gave no usable JSON in 2 replies"):
-            Captions(config).run(scene, _artefacts(scene, world))
+            CaptionsStage(config).run(scene, _artefacts(scene, world))

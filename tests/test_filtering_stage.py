@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from dynamicverse.errors import ConfigError
-from dynamicverse.filtering import FEATURE_NAMES, Filter, FilterConfig
+from dynamicverse.filtering import FEATURE_NAMES, FilterConfig, FilterStage
 from dynamicverse.filtering.judge import check_judgement, judge_video
 from dynamicverse.models.chat import OpenAIChat, ReplyParseError
-from dynamicverse.pipeline.stages import SOURCE, Curate, Reconstruct, Write, validate_graph
+from dynamicverse.pipeline.artefacts import SOURCE
+from dynamicverse.pipeline.graph import validate_graph
+from dynamicverse.pipeline.stages import AssembleStage, CurateStage, ReconstructStage
 from tests.chat_server import chat_server
 
 
@@ -23,8 +25,8 @@ def scene_and_artefacts(tmp_path_factory):
 
     builder = SyntheticBuilder(tmp_path_factory.mktemp("src"), scenes=1, num_frames=8, height=64, width=96)
     scene = builder.load_scene(builder.scene_ids()[0])
-    artefacts = Curate().run(scene, {})
-    artefacts.update(Reconstruct().run(scene, artefacts))
+    artefacts = CurateStage().run(scene, {})
+    artefacts.update(ReconstructStage().run(scene, artefacts))
     return scene, artefacts
 
 
@@ -42,8 +44,8 @@ def constant_model(tmp_path, score: float, names=FEATURE_NAMES) -> str:
 
 def test_offline_default_gives_features_only_and_keeps_the_scene(scene_and_artefacts):
     scene, artefacts = scene_and_artefacts
-    out = Filter().run(scene, artefacts)
-    assert set(out) == set(Filter.outputs) - {"excluded"}  # a kept scene is not excluded
+    out = FilterStage().run(scene, artefacts)
+    assert set(out) == set(FilterStage.outputs) - {"excluded"}  # a kept scene is not excluded
     quality = out["quality"]
     assert set(quality) == {"score", "features"} and quality["score"] is None
     assert all(0 <= v <= 1 for v in quality["features"].values())
@@ -63,20 +65,20 @@ def test_offline_default_gives_features_only_and_keeps_the_scene(scene_and_artef
 def test_a_model_scores_the_scene_and_the_threshold_marks_it(scene_and_artefacts, tmp_path):
     scene, artefacts = scene_and_artefacts
     path = constant_model(tmp_path, 1.0)
-    out = Filter(FilterConfig(model=path, threshold=2.5)).run(scene, artefacts)
+    out = FilterStage(FilterConfig(model=path, threshold=2.5)).run(scene, artefacts)
     assert out["quality"]["score"] == pytest.approx(1.0)
     assert out["quality_verdict"]["keep"] is False
     assert out["quality_verdict"]["reasons"] == ["quality score 1.00 is below the threshold 2.5"]
     assert out["quality_sources"]["quality.score"].startswith("random_forest:")
-    assert Filter(FilterConfig(model=path, threshold=0.5)).run(scene, artefacts)["quality_verdict"]["keep"] is True
+    assert FilterStage(FilterConfig(model=path, threshold=0.5)).run(scene, artefacts)["quality_verdict"]["keep"] is True
 
 
 def test_a_model_on_other_features_than_configured_is_refused(scene_and_artefacts, tmp_path):
     scene, artefacts = scene_and_artefacts
     path = constant_model(tmp_path, 3.0, names=("blur", "motion_smoothness"))
     with pytest.raises(ConfigError, match=r"trained on the features \['blur', 'motion_smoothness'\]"):
-        Filter(FilterConfig(model=path)).run(scene, artefacts)
-    out = Filter(FilterConfig(model=path, scores=("motion_smoothness", "blur"))).run(scene, artefacts)
+        FilterStage(FilterConfig(model=path)).run(scene, artefacts)
+    out = FilterStage(FilterConfig(model=path, scores=("motion_smoothness", "blur"))).run(scene, artefacts)
     assert set(out["quality"]["features"]) == {"blur", "motion_smoothness"} and out["quality"]["score"] == pytest.approx(3.0)
 
 
@@ -91,17 +93,17 @@ def test_config_checks_its_values():
 
 def test_the_stage_fits_the_graph_and_the_writer_stores_its_quality(scene_and_artefacts, tmp_path):
     scene, artefacts = scene_and_artefacts
-    stages = [Curate(), Reconstruct(), Filter()]
+    stages = [CurateStage(), ReconstructStage(), FilterStage()]
     upstream = tuple(dict.fromkeys([SOURCE, *(name for s in stages for name in s.outputs)]))
-    validate_graph([*stages, Write(inputs=upstream)])
-    out = Filter().run(scene, artefacts)
-    info = Write().run(scene, {**artefacts, **out})["scene"].info
+    validate_graph([*stages, AssembleStage(inputs=upstream)])
+    out = FilterStage().run(scene, artefacts)
+    info = AssembleStage().run(scene, {**artefacts, **out})["scene"].info
     assert info.quality.score is None and info.quality.features == out["quality"]["features"]
     assert info.provenance.modality_sources["quality.features.blur"] == out["quality_sources"]["quality.features.blur"]
 
 
 def test_the_stage_pickles_without_its_loaded_model(scene_and_artefacts, tmp_path):
-    stage = Filter(FilterConfig(model=constant_model(tmp_path, 2.0)))
+    stage = FilterStage(FilterConfig(model=constant_model(tmp_path, 2.0)))
     assert stage.quality_model() is not None
     copy = pickle.loads(pickle.dumps(stage))
     assert copy._model is None and copy.config == stage.config and copy.quality_model().features == list(FEATURE_NAMES)
@@ -146,8 +148,8 @@ def test_the_stage_drops_a_scene_the_vlm_judges_unsuitable(scene_and_artefacts):
     with chat_server() as server:
         server.reply('{"suitable": false, "reason": "nothing real: a rendered cartoon"}', '{"suitable": true, "reason": "a room"}')
         config = FilterConfig(judge=f"openai:{server.url}:qwen2.5-vl", judge_frames=2, scores=("blur",))
-        dropped = Filter(config).run(scene, artefacts)
-        kept = Filter(config).run(scene, artefacts)
+        dropped = FilterStage(config).run(scene, artefacts)
+        kept = FilterStage(config).run(scene, artefacts)
     assert dropped["quality_verdict"] == {"keep": False, "reasons": ["the VLM judged the video unsuitable: nothing real: a rendered cartoon"]}
     assert dropped["excluded"] == dropped["quality_verdict"]["reasons"]  # left out of the dataset by the runner
     assert kept["quality_verdict"] == {"keep": True, "reasons": []} and "excluded" not in kept

@@ -13,10 +13,12 @@ from dynamicverse import open_dataset
 from dynamicverse.builders.synthetic import SyntheticBuilder
 from dynamicverse.errors import ConfigError
 from dynamicverse.objects.evaluate import instance_match
-from dynamicverse.objects.stage import Objects, ObjectsConfig
+from dynamicverse.objects.stage import ObjectsConfig, ObjectsStage
 from dynamicverse.pipeline.cache import stage_keys
 from dynamicverse.pipeline.parts import SceneJob, part_dir, run_scene
-from dynamicverse.pipeline.stages import SOURCE, Curate, Reconstruct, Write, validate_graph
+from dynamicverse.pipeline.artefacts import SOURCE
+from dynamicverse.pipeline.graph import validate_graph
+from dynamicverse.pipeline.stages import AssembleStage, CurateStage, ReconstructStage
 
 
 def _video(tmp_path, seeds: int, **size):
@@ -39,13 +41,13 @@ def _truth(builder, scene_id: str) -> tuple[np.ndarray, np.ndarray]:
 def test_source_annotations_are_kept(tmp_path):
     builder, ids = _video(tmp_path, 1, num_frames=8, height=48, width=64)
     scene = builder.load_scene(ids[0])
-    out = Objects().run(scene, Curate().run(scene, {}))
+    out = ObjectsStage().run(scene, CurateStage().run(scene, {}))
     assert "instance_mask" not in out  # the writer and later stages read the source's masks
     assert out["objects"] == [{"id": o.id, "category": o.category, "dynamic": o.dynamic} for o in scene.objects]
     assert out["objects_sources"] == {name: "ground_truth:synthetic" for name in ("instance_mask", "objects.categories", "objects.dynamic")}
     assert out["keyframes"].dtype == np.int64 and len(out["keyframes"]) == 1  # ceil(0.1 * 8)
     # ids in the masks that the source does not list are kept, honestly as "unknown"
-    unlisted = Objects().run(dataclasses.replace(scene, objects=scene.objects[:1]), Curate().run(scene, {}))
+    unlisted = ObjectsStage().run(dataclasses.replace(scene, objects=scene.objects[:1]), CurateStage().run(scene, {}))
     assert [o["category"] for o in unlisted["objects"]][1:] == ["unknown"] * (len(scene.objects) - 1)
     assert unlisted["objects"][1]["dynamic"] is None
 
@@ -59,7 +61,7 @@ def test_motion_segmentation_of_true_dynamic_masks(tmp_path):
     for scene_id in ids:
         truth, dynamic = _truth(builder, scene_id)
         scene = _without_masks(builder.load_scene(scene_id))
-        out = Objects().run(scene, {**Curate().run(scene, {}), "dynamic_mask": dynamic})
+        out = ObjectsStage().run(scene, {**CurateStage().run(scene, {}), "dynamic_mask": dynamic})
         mask, objects = out["instance_mask"], out["objects"]
         assert mask.dtype == np.uint16 and mask.shape == truth.shape
         assert [o["id"] for o in objects] == list(range(1, int(mask.max()) + 1))
@@ -85,7 +87,7 @@ def test_motion_segmentation_of_epipolar_masks(tmp_path):
         scene = _without_masks(builder.load_scene(ids[seed]))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the masking reports its homography fallback
-            out = Objects().run(scene, Curate().run(scene, {}))
+            out = ObjectsStage().run(scene, CurateStage().run(scene, {}))
         assert out["objects_sources"]["instance_mask"].startswith("motion_segmentation:v1:dynamic_mask=epipolar")
         scores.append(instance_match(out["instance_mask"], truth))
     # measured: best IoU 0.54 / 0.74 per scene (mean 0.64), id stability 0.85 / 1.0
@@ -99,7 +101,7 @@ def test_annotations_can_be_ignored(tmp_path):
     builder, ids = _video(tmp_path, 1, num_frames=8, height=48, width=64)
     scene = builder.load_scene(ids[0])
     truth, dynamic = _truth(builder, ids[0])
-    out = Objects(ObjectsConfig(use_source=False, min_region_px=16)).run(scene, {**Curate().run(scene, {}), "dynamic_mask": dynamic})
+    out = ObjectsStage(ObjectsConfig(use_source=False, min_region_px=16)).run(scene, {**CurateStage().run(scene, {}), "dynamic_mask": dynamic})
     assert "instance_mask" in out and {o["category"] for o in out["objects"]} == {"unknown"}
     assert instance_match(out["instance_mask"], truth)["mean_id_stability"] == 1.0
 
@@ -109,22 +111,22 @@ def test_config_checks_and_graph(tmp_path):
         with pytest.raises(ValueError):
             ObjectsConfig(**bad)
     with pytest.raises(ConfigError, match="objects.vlm"):
-        Objects(ObjectsConfig(backend="model", segmenter="sa2va:/models/sa2va"))
+        ObjectsStage(ObjectsConfig(backend="model", segmenter="sa2va:/models/sa2va"))
     with pytest.raises(ConfigError, match="objects.segmenter"):
-        Objects(ObjectsConfig(backend="model", vlm="openai:http://127.0.0.1:1/v1:m"))
-    assert Objects().num_gpus == 0
-    assert Objects(ObjectsConfig(backend="model", vlm="transformers:/m", segmenter="sa2va:/s", device="cuda")).num_gpus == 1
-    stages = [Curate(), Reconstruct(), Objects()]
+        ObjectsStage(ObjectsConfig(backend="model", vlm="openai:http://127.0.0.1:1/v1:m"))
+    assert ObjectsStage().num_gpus == 0
+    assert ObjectsStage(ObjectsConfig(backend="model", vlm="transformers:/m", segmenter="sa2va:/s", device="cuda")).num_gpus == 1
+    stages = [CurateStage(), ReconstructStage(), ObjectsStage()]
     upstream = tuple(dict.fromkeys([SOURCE, *(name for s in stages for name in s.outputs)]))
-    validate_graph([*stages, Write(inputs=upstream)])
+    validate_graph([*stages, AssembleStage(inputs=upstream)])
 
 
 def test_the_stage_runs_in_the_runner_through_the_cache(tmp_path):
     """Curate -> reconstruct (ground truth kept) -> objects (motion segmentation of the source's
     dynamic masks) -> write: the artefacts survive the per-scene cache and land in the scene."""
     builder = SyntheticBuilder(tmp_path, scenes=1, num_frames=8, height=48, width=64)
-    stages = [Curate(), Reconstruct(), Objects(ObjectsConfig(use_source=False, min_region_px=16))]
-    stages.append(Write(inputs=tuple(dict.fromkeys([SOURCE, *(name for s in stages for name in s.outputs)]))))
+    stages = [CurateStage(), ReconstructStage(), ObjectsStage(ObjectsConfig(use_source=False, min_region_px=16))]
+    stages.append(AssembleStage(inputs=tuple(dict.fromkeys([SOURCE, *(name for s in stages for name in s.outputs)]))))
     job = SceneJob(builder, "synthetic-0000", stages, stage_keys(stages, "source"), str(tmp_path / "out"))
     first, second = run_scene(job), run_scene(job)
     assert first.failure is None and "objects" in first.ran and "objects" in second.cached

@@ -8,7 +8,7 @@ from dynamicverse import open_dataset
 from dynamicverse.pipeline.cache import SceneCache, stage_keys
 from dynamicverse.pipeline.config import PipelineConfig
 from dynamicverse.pipeline.building import build
-from dynamicverse.pipeline.stages import default_graph
+from dynamicverse.pipeline.graph import default_graph
 from pipeline_helpers import SEMANTIC, SMALL, STAGES, counts
 
 OPTIONS = {"scenes": 3, **SMALL}

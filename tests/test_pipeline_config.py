@@ -5,8 +5,10 @@ import os
 
 import pytest
 
+from dynamicverse.pipeline.artefacts import SCENE, SOURCE
 from dynamicverse.pipeline.config import ConfigError, PipelineConfig
-from dynamicverse.pipeline.stages import SCENE, SOURCE, Curate, Reconstruct, Write, default_graph, validate_graph
+from dynamicverse.pipeline.graph import default_graph, validate_graph
+from dynamicverse.pipeline.stages import AssembleStage, CurateStage, ReconstructStage
 
 TOML = """
 [curate]
@@ -60,7 +62,7 @@ def test_toml_and_yaml_give_the_same_resolved_config(tmp_path):
     assert rec.stages == ("masking", "camera_init", "static_ba") and rec.flow_refine.grid == (6, 10)
     assert rec.masking.sampson_threshold_px == 1.5 and rec.masking.frame_gap == 2  # unset keys keep defaults
     assert rec.depth_model_options == {"model_id": "lpiccinelli/unidepth-v2-vits14"} and toml.write.rgb_format == "png"
-    assert Reconstruct(rec).num_gpus == 1 and Reconstruct().num_gpus == 0
+    assert ReconstructStage(rec).num_gpus == 1 and ReconstructStage().num_gpus == 0
 
 
 def test_stage_hashes_are_stable_and_change_only_for_the_edited_section(tmp_path):
@@ -124,20 +126,20 @@ class Boxes:
 
 def test_graph_validation_names_the_stage_and_what_is_missing():
     with pytest.raises(ValueError, match=r"stage 'boxes' reads \['tracks3d'\], which neither the source nor an earlier stage"):
-        validate_graph([Curate(), Boxes(), Write()])
+        validate_graph([CurateStage(), Boxes(), AssembleStage()])
     with pytest.raises(ValueError, match="two stages are named 'curate'"):
-        validate_graph([Curate(), Curate(), Write()])
+        validate_graph([CurateStage(), CurateStage(), AssembleStage()])
     with pytest.raises(ValueError, match=f"only the last stage produces '{SCENE}'"):
-        validate_graph([Curate(), Reconstruct(), Write(), Curate.__new__(Curate)])
+        validate_graph([CurateStage(), ReconstructStage(), AssembleStage(), CurateStage.__new__(CurateStage)])
     with pytest.raises(ValueError, match=f"only the last stage produces '{SCENE}'"):
-        validate_graph([Curate(), Reconstruct()])
+        validate_graph([CurateStage(), ReconstructStage()])
     with pytest.raises(ValueError, match="lacks part of the Stage protocol"):
-        validate_graph([object(), Write()])
+        validate_graph([object(), AssembleStage()])
     with pytest.raises(ValueError, match="empty"):
         validate_graph([])
-    validate_graph([Curate(), Reconstruct(), Write(inputs=(SOURCE, "frame_indices", "K"))])
+    validate_graph([CurateStage(), ReconstructStage(), AssembleStage(inputs=(SOURCE, "frame_indices", "K"))])
     with pytest.raises(ValueError, match=r"reads \['K'\]"):
-        validate_graph([Curate(), Write(inputs=(SOURCE, "frame_indices", "K"))])
+        validate_graph([CurateStage(), AssembleStage(inputs=(SOURCE, "frame_indices", "K"))])
 
 
 def test_the_documented_config_file_loads(tmp_path):

@@ -1,8 +1,5 @@
-"""Physical 3D boxes of objects (paper section 3.3): oriented boxes from instance masks and metric depth.
-
-Per object and frame, the object's pixels are lifted to world points with the frame's depth,
-intrinsics and pose, cleaned of outliers and boxed; per object, the boxes are then made
-consistent over time. The steps (settings of :class:`BoxesConfig` in brackets):
+"""Box fitting (paper section 3.3): an oriented 3D box from an object's points, and boxes made
+consistent over time. The settings in brackets are those of :class:`~dynamicverse.boxes.stage.BoxesConfig`.
 
 1. **Pixels** (:func:`object_pixels`): the instance mask, optionally eroded (``erode_px``), minus
    invalid depth (0, non-finite) and depth-discontinuity pixels (:func:`depth_edges`: a
@@ -32,64 +29,39 @@ consistent over time. The steps (settings of :class:`BoxesConfig` in brackets):
    (median) are then smoothed over ``smooth_window`` frames centred on each frame (narrower
    near the ends of the track, so the window never lags).
 
-Only what is seen is measured: a box is no better than its depth (a depth scale error moves the
-box along the line of sight), a face never seen has no thickness (``min_size``), and an object
-cut by the image border or occluded is boxed as far as it is visible. Measured quality on the
-synthetic scenes: ``benchmarks/boxes_accuracy.py``.
-
 Boxes follow docs/conventions.md: world frame, metres, full sizes along the box's own x, y, z
 axes, rotation as a unit ``wxyz`` quaternion mapping box axes into the world.
-
-**World up** (``"gravity"``): ``BoxesConfig.up`` when set; else the source's
-``metadata["world_up"]`` (three numbers, e.g. ``"0 1 0"`` for the y-up synthetic world) when it
-declares one; else the first curated camera's ``-y`` axis (OpenCV cameras have y down, so a
-level camera's "up" is its ``-y``; a source without a world frame has the first camera's).
-
-:func:`box_iou_3d` (exact IoU of oriented boxes by half-space intersection) and
-:func:`box_errors` evaluate boxes against the truth.
 """
 
 from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dynamicverse.builders.base import SourceScene
 from dynamicverse.errors import GeometryError
-from dynamicverse.pipeline.stages import SOURCE, cameras, frame_reader
+from dynamicverse.geometry.numpy_api import call_numpy
+
+if TYPE_CHECKING:
+    from dynamicverse.boxes.stage import BoxesConfig
 
 __all__ = [
-    "Boxes",
-    "BoxesConfig",
+    "ORIENTATIONS",
     "OrientedBox",
-    "box_errors",
-    "box_iou_3d",
     "depth_edges",
     "dominant_direction",
     "fit_box",
-    "frame_box",
-    "measure_boxes",
     "object_pixels",
     "pad_across_view",
     "robust_inliers",
     "smooth_track",
     "surface_normals",
-    "world_up",
 ]
 
-#: Producer string of the boxes in provenance.
-PRODUCER = "measured:boxes:v1"
 #: Orientation modes of :func:`fit_box`.
 ORIENTATIONS = ("gravity", "normals", "pca")
-#: Category nouns (the last word of a category, lower case) treated as non-rigid by default.
-NONRIGID_CATEGORIES = (
-    "person", "people", "man", "woman", "boy", "girl", "child", "kid", "baby", "human", "player", "dancer",
-    "animal", "dog", "cat", "horse", "cow", "sheep", "bird", "fish", "bear", "elephant", "giraffe", "zebra",
-    "monkey", "snake", "cloth", "flag", "blob",
-)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -106,127 +78,21 @@ class OrientedBox:
     @classmethod
     def from_quaternion(cls, center, size, quaternion_wxyz) -> "OrientedBox":
         """A box from its centre (3,), size (3,) and unit ``wxyz`` quaternion (4,) (box -> world)."""
-        return cls(np.asarray(center, dtype=np.float64), np.asarray(size, dtype=np.float64), _quaternion_to_matrix(quaternion_wxyz))
+        from dynamicverse.geometry import quaternion_wxyz_to_matrix
+
+        return cls(np.asarray(center, dtype=np.float64), np.asarray(size, dtype=np.float64), call_numpy(quaternion_wxyz_to_matrix, quaternion_wxyz))
 
     @property
     def quaternion(self) -> np.ndarray:
         """(4,) float64 unit ``wxyz`` quaternion of :attr:`rotation`, ``w >= 0``."""
-        return _matrix_to_quaternion(self.rotation)
+        from dynamicverse.geometry import matrix_to_quaternion_wxyz
+
+        return call_numpy(matrix_to_quaternion_wxyz, self.rotation)
 
     @property
     def volume(self) -> float:
         """Volume, cubic metres."""
         return float(np.prod(self.size))
-
-
-def _quaternion_to_matrix(q) -> np.ndarray:
-    """(..., 3, 3) float64 rotation matrices of (..., 4) ``wxyz`` quaternions (numpy wrapper)."""
-    import torch
-
-    from dynamicverse.geometry.rotations import quaternion_wxyz_to_matrix
-
-    return quaternion_wxyz_to_matrix(torch.as_tensor(np.asarray(q, dtype=np.float64))).numpy()
-
-
-def _matrix_to_quaternion(R) -> np.ndarray:
-    """(..., 4) float64 unit ``wxyz`` quaternions (``w >= 0``) of (..., 3, 3) rotations (numpy wrapper)."""
-    import torch
-
-    from dynamicverse.geometry.rotations import matrix_to_quaternion_wxyz
-
-    return matrix_to_quaternion_wxyz(torch.as_tensor(np.asarray(R, dtype=np.float64))).numpy()
-
-
-# -- configuration ----------------------------------------------------------------------
-
-
-@dataclass
-class BoxesConfig:
-    """How boxes are measured (see the module docstring for the steps)."""
-
-    orientation: str = "gravity"
-    """``"gravity"``: y axis along the world up, yaw from a minimum-area rectangle on the
-    ground plane (upright objects); ``"normals"``: y axis along the dominant surface normal,
-    the other axes from a minimum-area rectangle across it (objects with flat faces in any
-    orientation); ``"pca"``: axes along the points' principal components."""
-    up: tuple[float, float, float] | None = None
-    """World up direction (world frame, any length); ``None``: the source's
-    ``metadata["world_up"]`` if it has one, else the first curated camera's ``-y`` axis."""
-    min_pixels: int = 30
-    """Fewest usable pixels (after erosion and the depth tests) an object needs in a frame to get a box."""
-    erode_px: int = 0
-    """Pixels eroded off the instance mask's boundary (3x3 square kernel), for masks that
-    bleed onto the background; 0 keeps the mask (the discontinuity test already drops the
-    outline pixels in front of a distant background)."""
-    edge_ratio: float = 0.05
-    """A pixel whose 4-neighbour's depth differs by more than this fraction of its own depth
-    is a depth discontinuity and is not used."""
-    mad_threshold: float = 3.0
-    """Points farther from the object's median point than ``median + mad_threshold * 1.4826 *
-    MAD`` of the distances are outliers."""
-    normal_angle: float = 10.0
-    """``"normals"``: degrees within which a surface normal counts towards a face direction."""
-    face_agreement: float = 0.5
-    """``"gravity"``, ``"normals"``: the box's x axis follows the object's faces (the four-fold
-    circular mean of the surface normals' directions across its y axis) when that mean's
-    resultant is at least this (0..1; 1: all faces exactly perpendicular); otherwise the
-    minimum-area rectangle of the points across the y axis sets it."""
-    pad_px: float = 1.0
-    """Pixel footprints (the object's median depth / focal length, metres) added to each side
-    of the box across the line of sight: the pixel centres lie half a pixel inside the
-    silhouette, and the discontinuity test drops about half a pixel more on average (add
-    ``erode_px`` when eroding)."""
-    min_size: float = 0.01
-    """Smallest box extent, metres (a flat view of an object measures no thickness)."""
-    smooth_window: int = 5
-    """Temporal smoothing window in frames (odd; 1 disables smoothing)."""
-    rigid_size_quantile: float = 0.75
-    """Per-axis quantile of a rigid object's per-frame sizes taken as its one size (0.5: the
-    median; higher values favour the frames that saw more of the object)."""
-    nonrigid_categories: tuple[str, ...] = NONRIGID_CATEGORIES
-    """Category nouns of deformable objects (matched against a category's last word, e.g.
-    ``"running dog"``, case-insensitive, singular or plural); every other object is rigid,
-    except ``"unknown"`` (see ``unknown_is_rigid``)."""
-    unknown_is_rigid: bool = False
-    """Treat objects of category ``"unknown"`` as rigid (one size over time)."""
-
-    def __post_init__(self) -> None:
-        if self.orientation not in ORIENTATIONS:
-            raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {self.orientation!r}")
-        if self.up is not None:
-            up = np.asarray(self.up, dtype=np.float64)
-            if up.shape != (3,) or not np.all(np.isfinite(up)) or np.linalg.norm(up) == 0:
-                raise ValueError(f"up must be three finite numbers, not all 0, got {self.up!r}")
-        if self.min_pixels < 4:
-            raise ValueError(f"min_pixels must be >= 4 (a 3D box needs points), got {self.min_pixels}")
-        if self.erode_px < 0:
-            raise ValueError(f"erode_px must be >= 0, got {self.erode_px}")
-        if not self.edge_ratio > 0:
-            raise ValueError(f"edge_ratio must be positive, got {self.edge_ratio}")
-        if not self.mad_threshold > 0:
-            raise ValueError(f"mad_threshold must be positive, got {self.mad_threshold}")
-        if not 0 < self.normal_angle < 45:
-            raise ValueError(f"normal_angle must be in (0, 45) degrees, got {self.normal_angle}")
-        if not 0 <= self.face_agreement <= 1:
-            raise ValueError(f"face_agreement must be in [0, 1], got {self.face_agreement}")
-        if self.pad_px < 0:
-            raise ValueError(f"pad_px must be >= 0, got {self.pad_px}")
-        if not self.min_size > 0:
-            raise ValueError(f"min_size must be positive, got {self.min_size}")
-        if self.smooth_window < 1 or self.smooth_window % 2 == 0:
-            raise ValueError(f"smooth_window must be an odd number >= 1, got {self.smooth_window}")
-        if not 0 <= self.rigid_size_quantile <= 1:
-            raise ValueError(f"rigid_size_quantile must be in [0, 1], got {self.rigid_size_quantile}")
-
-    def is_rigid(self, category: str) -> bool:
-        """Whether an object of ``category`` keeps one size over time: its last word (a plural
-        ``s`` dropped) is not among ``nonrigid_categories``."""
-        words = str(category).lower().split()
-        if not words or words == ["unknown"]:
-            return self.unknown_is_rigid
-        nonrigid = {c.lower() for c in self.nonrigid_categories}
-        noun = words[-1]
-        return noun not in nonrigid and not (noun.endswith("s") and noun[:-1] in nonrigid)
 
 
 # -- per frame: pixels, points, outliers ------------------------------------------------
@@ -410,7 +276,7 @@ def fit_box(
     Args:
         points: (N, 3) world points, metres, N >= 4.
         orientation: ``"gravity"`` (needs ``up``), ``"normals"`` (needs ``normals``) or
-            ``"pca"`` (see :class:`BoxesConfig`).
+            ``"pca"`` (see :class:`~dynamicverse.boxes.stage.BoxesConfig`).
         up: (3,) world up direction for ``"gravity"``.
         normals: (M, 3) unit surface normals of the points (world frame; NaN rows ignored):
             the dominant one is the y axis for ``"normals"`` (without any finite normal the
@@ -524,218 +390,3 @@ def smooth_track(
     return out
 
 
-# -- a scene's boxes ------------------------------------------------------------------------
-
-
-def world_up(scene: SourceScene, cam2world: np.ndarray, configured=None) -> np.ndarray:
-    """(3,) unit world up of a scene: ``configured`` if given, else the source's
-    ``metadata["world_up"]`` (three numbers), else the first camera's ``-y`` axis in the world
-    (from ``cam2world`` (T, 4, 4), OpenCV cameras)."""
-    if configured is not None:
-        up = np.asarray(configured, dtype=np.float64)
-    elif "world_up" in scene.metadata:
-        try:
-            up = np.array([float(v) for v in str(scene.metadata["world_up"]).replace(",", " ").split()])
-        except ValueError:
-            up = np.zeros(0)
-        if up.shape != (3,) or not np.all(np.isfinite(up)) or not np.linalg.norm(up) > 0:
-            raise GeometryError(f"expected three numbers, got {scene.metadata['world_up']!r}", scene=scene.id, field="metadata.world_up")
-    else:
-        up = -cam2world[0, :3, 1]
-    return up / np.linalg.norm(up)
-
-
-def frame_box(
-    points: np.ndarray, depth: np.ndarray, mask: np.ndarray, usable: np.ndarray, K: np.ndarray,
-    camera_centre: np.ndarray, config: BoxesConfig, up: np.ndarray | None,
-) -> OrientedBox | None:
-    """One object's box in one frame (steps 1-3 of the module docstring), or ``None`` when it
-    has fewer than ``config.min_pixels`` usable pixels.
-
-    Args:
-        points: (H, W, 3) world point map of the frame, metres.
-        depth: (H, W) z-depth, metres.
-        mask: (H, W) bool pixels of the object.
-        usable: (H, W) bool pixels with valid depth off any discontinuity.
-        K: (3, 3) intrinsics, pixels.
-        camera_centre: (3,) world position of the camera, metres.
-        config: the measurement settings.
-        up: (3,) world up (for ``orientation="gravity"``).
-    """
-    selected = object_pixels(mask, usable, config.erode_px)
-    if selected.sum() < config.min_pixels:
-        return None
-    kept = robust_inliers(points[selected], config.mad_threshold)
-    if kept.sum() < 4:
-        return None
-    normals = None if config.orientation == "pca" else surface_normals(points, mask & usable)[selected][kept]
-    box = fit_box(
-        points[selected][kept], orientation=config.orientation, up=up, normals=normals,
-        normal_angle=config.normal_angle, face_agreement=config.face_agreement, min_size=config.min_size,
-    )
-    footprint = np.median(depth[selected]) / np.sqrt(K[0, 0] * K[1, 1])
-    return pad_across_view(box, camera_centre, config.pad_px * footprint)
-
-
-def measure_boxes(
-    read_depth, read_mask, K: np.ndarray, cam2world: np.ndarray, objects: list[dict], config: BoxesConfig, up: np.ndarray | None
-) -> dict:
-    """Boxes of every object over the frames, as the ``boxes`` artefact.
-
-    Args:
-        read_depth: frame ``t`` -> (H, W) metric z-depth (0 = invalid).
-        read_mask: frame ``t`` -> (H, W) uint16 instance ids.
-        K: (T, 3, 3) intrinsics, pixels.
-        cam2world: (T, 4, 4) OpenCV camera-to-world poses, metres.
-        objects: ``{"id": int, "category": str, ...}`` per object.
-        config: the measurement settings.
-        up: (3,) world up (needed for ``orientation="gravity"``).
-
-    Returns:
-        ``{str(id): {"frames": (N,) int64, "center": (N, 3), "size": (N, 3), "rotation": (N, 4)
-        wxyz}}`` (world frame, metres) for the objects measured in at least one frame.
-    """
-    import torch
-
-    from dynamicverse.geometry import depth_to_pointmap
-
-    tracks: dict[int, tuple[list[int], list[OrientedBox]]] = {int(obj["id"]): ([], []) for obj in objects}
-    for t in range(len(cam2world)):
-        depth = np.asarray(read_depth(t), dtype=np.float64)
-        mask = np.asarray(read_mask(t))
-        usable = np.isfinite(depth) & (depth > 0) & ~depth_edges(depth, config.edge_ratio)
-        present = [i for i in np.unique(mask[usable]).tolist() if i in tracks]
-        if not present:
-            continue
-        points = depth_to_pointmap(torch.from_numpy(depth), torch.from_numpy(K[t]), torch.from_numpy(cam2world[t])).numpy()
-        for i in present:
-            box = frame_box(points, depth, mask == i, usable, K[t], cam2world[t, :3, 3], config, up)
-            if box is not None:
-                tracks[i][0].append(t)
-                tracks[i][1].append(box)
-    out = {}
-    for obj in objects:
-        frames, boxes = tracks[int(obj["id"])]
-        if not frames:
-            continue
-        frames = np.asarray(frames, dtype=np.int64)
-        smoothed = smooth_track(frames, boxes, cam2world[frames, :3, 3], rigid=config.is_rigid(obj["category"]), config=config)
-        out[str(int(obj["id"]))] = {
-            "frames": frames,
-            "center": np.stack([b.center for b in smoothed]),
-            "size": np.stack([b.size for b in smoothed]),
-            "rotation": _matrix_to_quaternion(np.stack([b.rotation for b in smoothed])),
-        }
-    return out
-
-
-class Boxes:
-    """Physical 3D boxes of the scene's objects (the ``boxes`` artefact, see :func:`measure_boxes`).
-
-    Reads the instance masks (a stage's ``instance_mask`` or the source's), the depth and the
-    cameras (a stage's or the source's) and the objects (the ``objects`` artefact when a stage
-    produced it, else the source's). Outputs ``boxes`` (empty when the scene has no masks or no
-    depth) and, when any box was measured, ``boxes_sources`` (``{"objects.boxes": PRODUCER}``).
-    Boxes are as metric as the depth they come from.
-    """
-
-    name = "boxes"
-    inputs = (SOURCE, "frame_indices", "K", "cam2world", "depth", "objects", "instance_mask")
-    outputs = ("boxes", "boxes_sources")
-    version = 1
-    num_gpus = 0
-    cacheable = True
-    config_class: ClassVar[type] = BoxesConfig
-
-    def __init__(self, config: BoxesConfig | None = None) -> None:
-        self.config = config or BoxesConfig()
-
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
-        read_depth = frame_reader(scene, artefacts, "depth")
-        read_mask = frame_reader(scene, artefacts, "instance_mask")
-        if "objects" in artefacts:
-            objects = list(artefacts["objects"])
-        else:
-            objects = [{"id": obj.id, "category": obj.category, "dynamic": obj.dynamic} for obj in scene.objects]
-        if read_depth is None or read_mask is None or not objects:
-            return {"boxes": {}}
-        K, cam2world = cameras(scene, artefacts)
-        up = world_up(scene, cam2world, self.config.up) if self.config.orientation == "gravity" else None
-        boxes = measure_boxes(read_depth, read_mask, K, cam2world, objects, self.config, up)
-        return {"boxes": boxes, "boxes_sources": {"objects.boxes": PRODUCER}} if boxes else {"boxes": boxes}
-
-
-# -- evaluation ---------------------------------------------------------------------------
-
-
-def _halfspaces(box: OrientedBox) -> np.ndarray:
-    """(6, 4) half-spaces ``[n, offset]`` with ``n . x + offset <= 0`` inside ``box`` (SciPy's form)."""
-    normals = np.concatenate([box.rotation.T, -box.rotation.T])  # (6, 3): +x, +y, +z, -x, -y, -z faces
-    offsets = -(normals @ box.center) - 0.5 * np.concatenate([box.size, box.size])
-    return np.concatenate([normals, offsets[:, None]], axis=1)
-
-
-def box_iou_3d(a: OrientedBox, b: OrientedBox) -> float:
-    """Intersection over union of two oriented boxes' volumes, exact up to rounding.
-
-    The intersection of two boxes is the convex polytope of their 12 half-spaces: an interior
-    point (the Chebyshev centre, by a linear programme) seeds
-    ``scipy.spatial.HalfspaceIntersection``, whose vertices' convex hull gives the volume.
-    Boxes that only touch (or are apart) have IoU 0.
-
-    Args:
-        a, b: boxes in one frame (any units).
-
-    Returns:
-        IoU in [0, 1].
-    """
-    from scipy.optimize import linprog
-    from scipy.spatial import ConvexHull, HalfspaceIntersection
-
-    if np.linalg.norm(a.center - b.center) >= 0.5 * (np.linalg.norm(a.size) + np.linalg.norm(b.size)):
-        return 0.0  # the bounding spheres are apart
-    halfspaces = np.concatenate([_halfspaces(a), _halfspaces(b)])
-    normals, offsets = halfspaces[:, :3], halfspaces[:, 3]
-    # Chebyshev centre: maximise r subject to n . x + r |n| <= -offset (|n| = 1 here).
-    result = linprog(c=[0, 0, 0, -1], A_ub=np.hstack([normals, np.ones((12, 1))]), b_ub=-offsets, bounds=[(None, None)] * 3 + [(0, None)])
-    scale = min(a.size.min(), b.size.min())
-    if result.status != 0 or result.x[3] <= 1e-9 * scale:
-        return 0.0
-    vertices = HalfspaceIntersection(halfspaces, result.x[:3]).intersections
-    intersection = ConvexHull(vertices).volume
-    return float(intersection / (a.volume + b.volume - intersection))
-
-
-def box_errors(predicted: dict, truth: dict) -> list[dict]:
-    """Per object and frame, the error of predicted boxes against the truth.
-
-    Args:
-        predicted: a ``boxes`` artefact (:func:`measure_boxes`).
-        truth: ``{str(id): Boxes3D-like}`` (``frames``, ``center``, ``size``, ``rotation`` wxyz).
-
-    Returns:
-        One row per predicted box of an object and frame in the truth: ``id``, ``frame``,
-        ``iou`` (:func:`box_iou_3d`), ``size_error`` (mean relative error of the sorted extents:
-        independent of how the axes are labelled) and ``center_error`` (metres).
-    """
-    rows = []
-    for key, pred in predicted.items():
-        if key not in truth:
-            continue
-        true = truth[key]
-        where = {int(f): n for n, f in enumerate(np.asarray(true.frames))}
-        for n, frame in enumerate(np.asarray(pred["frames"]).tolist()):
-            if frame not in where:
-                continue
-            m = where[frame]
-            box = OrientedBox.from_quaternion(pred["center"][n], pred["size"][n], pred["rotation"][n])
-            ref = OrientedBox.from_quaternion(true.center[m], true.size[m], true.rotation[m])
-            size_error = np.mean(np.abs(np.sort(box.size) - np.sort(ref.size)) / np.sort(ref.size))
-            rows.append({
-                "id": key,
-                "frame": frame,
-                "iou": box_iou_3d(box, ref),
-                "size_error": float(size_error),
-                "center_error": float(np.linalg.norm(box.center - ref.center)),
-            })  # fmt: skip
-    return rows

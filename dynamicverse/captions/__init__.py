@@ -7,12 +7,22 @@
 * :mod:`dynamicverse.captions.model`: the model-based captioners (DAM-style objects,
   Qwen2.5-VL-style hierarchical scene prompt, camera, rephrasing) over one
   :class:`~dynamicverse.models.chat.ChatModel`.
-* :mod:`dynamicverse.captions.stage`: the ``captions`` pipeline stage (:class:`Captions`,
-  imported from there so that this package does not load the pipeline).
+* :mod:`dynamicverse.captions.stage`: the ``captions`` pipeline stage (:class:`CaptionsStage`,
+  :class:`CaptionsConfig`).
 """
 
 from __future__ import annotations
 
 from dynamicverse.captions.camera import CameraMotionConfig, Motion, MotionSegment, camera_velocities, describe_camera_motion
+from dynamicverse.captions.stage import CAPTION_LEVELS, CaptionsConfig, CaptionsStage
 
-__all__ = ["CameraMotionConfig", "Motion", "MotionSegment", "camera_velocities", "describe_camera_motion"]
+__all__ = [
+    "CAPTION_LEVELS",
+    "CameraMotionConfig",
+    "CaptionsConfig",
+    "CaptionsStage",
+    "Motion",
+    "MotionSegment",
+    "camera_velocities",
+    "describe_camera_motion",
+]

@@ -7,9 +7,9 @@ the pipeline measured (:mod:`dynamicverse.captions.template`,
 :mod:`dynamicverse.captions.camera`), producers ``template:<name>:v1``. A chat-model
 ``backend`` (``"openai:<url>:<model>"`` or ``"transformers:<path>"``) runs the model-based
 captioners of :mod:`dynamicverse.captions.model`; the camera caption stays the measured one
-unless ``camera="model"``. Geometry reconstructed without a depth prior (no metric scale,
-see :func:`geometry_is_metric`) gives template captions without metric sizes, distances
-and translation speeds.
+unless ``camera="model"``. Geometry reconstructed without a depth prior (no metric scale: the
+``reconstruct`` stage's ``geometry_metric`` artefact is False) gives template captions
+without metric sizes, distances and translation speeds.
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ from dynamicverse.captions.template import (
     object_relation,
     template_summary,
 )
-from dynamicverse.pipeline.stages import SOURCE, cameras, frame_reader
+from dynamicverse.pipeline.artefacts import SOURCE, SceneView, Stage, StageObject
 
-__all__ = ["CAPTION_LEVELS", "Captions", "CaptionsConfig", "geometry_is_metric"]
+__all__ = ["CAPTION_LEVELS", "CaptionsConfig", "CaptionsStage"]
 
 #: The caption levels a scene can get.
 CAPTION_LEVELS = ("objects", "scene", "camera", "summary")
@@ -107,18 +107,15 @@ def _evenly(items: list, count: int) -> list:
     return [items[int(i)] for i in np.linspace(0, len(items) - 1, count).round().astype(int)]
 
 
-class Captions:
+class CaptionsStage(Stage):
     """Hierarchical captions of a scene (paper section 3.5); see the module docstring."""
 
     name = "captions"
-    inputs = (SOURCE, "frame_indices", "fps", "K", "cam2world", "depth", "objects", "instance_mask", "boxes")
+    inputs = (SOURCE, "frame_indices", "fps", "K", "cam2world", "depth", "geometry_metric", "objects", "instance_mask", "boxes")
     outputs = ("captions", "captions_sources")
     version = 1
     cacheable = True
     config_class: ClassVar[type] = CaptionsConfig
-
-    def __init__(self, config: CaptionsConfig | None = None) -> None:
-        self.config = config or CaptionsConfig()
 
     @property
     def num_gpus(self) -> float:
@@ -127,21 +124,22 @@ class Captions:
 
     def run(self, scene: SourceScene, artefacts: dict) -> dict:
         cfg = self.config
-        fps = float(artefacts["fps"])
-        K, cam2world = cameras(scene, artefacts)
-        objects = _objects(scene, artefacts)
-        names = object_names(objects)
+        view = SceneView(scene, artefacts)
+        fps = view.fps
+        K, cam2world = view.cameras()
+        objects = view.objects()
+        names = object_names([o.as_dict() for o in objects])
         boxes = artefacts.get("boxes") or {}
-        motions = {int(o["id"]): measure_object(boxes[str(o["id"])], cam2world, fps) if str(o["id"]) in boxes else None for o in objects}
-        read_depth = frame_reader(scene, artefacts, "depth")
+        motions = {o.id: measure_object(boxes[str(o.id)], cam2world, fps) if str(o.id) in boxes else None for o in objects}
+        read_depth = view.reader("depth")
         extent = None if read_depth is None else measure_scene_extent(read_depth, K, cam2world)
-        metric = geometry_is_metric(artefacts)
+        metric = view.geometry_metric
         scene_depth = None if extent is None else extent.median
         measured_camera, _ = describe_camera_motion(cam2world, fps, K, scene_depth=scene_depth, metric=metric, config=cfg.camera_motion)
         if cfg.backend == "template":
             made, producers = _template_captions(objects, names, motions, extent, measured_camera, fps, metric)
         else:
-            made, producers = self._model_captions(scene, artefacts, objects, names, measured_camera)
+            made, producers = self._model_captions(view, objects, names, measured_camera)
         captions = {"scene": None, "camera": None, "summary": None, "objects": {}}
         sources = {}
         for level in cfg.levels:
@@ -150,7 +148,7 @@ class Captions:
                 sources[f"captions.{level}"] = producers[level]
         return {"captions": captions, "captions_sources": sources}
 
-    def _model_captions(self, scene, artefacts, objects, names, measured_camera) -> tuple[dict, dict]:
+    def _model_captions(self, view: SceneView, objects: list[StageObject], names: dict, measured_camera: str) -> tuple[dict, dict]:
         """Every level the config asks for from the chat model(s) (the camera one measured
         unless ``camera="model"``), and the producer of each."""
         cfg = self.config
@@ -161,17 +159,17 @@ class Captions:
         if not wanted & {"objects", "scene", "summary"} and not camera_from_model:
             return captions, producers
         captioner = self._captioner()
-        indices, timestamps = artefacts["frame_indices"], artefacts["timestamps"]
-        frame = _frame_loader(scene, indices, cfg.image_side)
+        timestamps = view.timestamps
+        frame = _frame_loader(view, cfg.image_side)
         if wanted & {"objects", "scene", "summary"}:
-            for obj_id, (caption, producer) in _model_object_captions(captioner, scene, artefacts, objects, frame, cfg).items():
+            for obj_id, (caption, producer) in _model_object_captions(captioner, view, objects, frame, cfg).items():
                 captions["objects"][str(obj_id)] = caption
                 producers["objects"] = producer
-        shown = _evenly(list(range(len(indices))), cfg.num_frames)
+        shown = _evenly(list(range(view.num_frames)), cfg.num_frames)
         frames, times = [frame(t) for t in shown], [float(timestamps[t]) for t in shown]
         if camera_from_model:
             captions["camera"], producers["camera"] = captioner.camera_caption(frames, times, measured_camera)
-        by_name = {names[int(o["id"])]: captions["objects"][str(o["id"])] for o in objects if str(o["id"]) in captions["objects"]}
+        by_name = {names[o.id]: captions["objects"][str(o.id)] for o in objects if str(o.id) in captions["objects"]}
         if wanted & {"scene", "summary"}:
             captions["scene"], producers["scene"] = captioner.scene_caption(frames, times, by_name, captions["camera"])
         if "summary" in wanted:
@@ -187,72 +185,52 @@ class Captions:
         return ModelCaptioner(model, object_model=object_model, mask_mode=cfg.mask_mode, max_new_tokens=cfg.max_new_tokens, temperature=cfg.temperature, retries=cfg.retries)
 
 
-def _frame_loader(scene: SourceScene, indices: np.ndarray, side: int):
-    """Curated frame ``t`` -> its RGB scaled to ``side`` (each frame read once)."""
+def _frame_loader(view: SceneView, side: int):
+    """Curated frame ``t`` -> its RGB scaled to ``side`` (each frame read and scaled once)."""
     from functools import lru_cache
 
     @lru_cache(maxsize=None)
     def load(t: int) -> np.ndarray:
-        return resize_longest_side(scene.load_rgb(int(indices[t])), side)
+        return resize_longest_side(view.rgb(t), side)
 
     return load
-
-
-#: How the reconstruct stage names a run without a depth prior in ``geometry_sources``
-#: (its ``constant`` backend): cameras and depth up to an unknown scale.
-_NO_DEPTH_PRIOR = "depth_prior=constant"
-
-
-def geometry_is_metric(artefacts: dict) -> bool:
-    """False when ``geometry_sources`` says the cameras or depth were reconstructed without a
-    depth prior (``dynamic_ba:depth_prior=constant...``), i.e. up to an unknown scale."""
-    sources = artefacts.get("geometry_sources") or {}
-    return not any(_NO_DEPTH_PRIOR in str(sources.get(name, "")) for name in ("cam2world", "depth"))
-
-
-def _objects(scene: SourceScene, artefacts: dict) -> list[dict]:
-    """The ``objects`` artefact (moving-object recovery), else the source's objects."""
-    if artefacts.get("objects") is not None:
-        return list(artefacts["objects"])
-    return [{"id": o.id, "category": o.category, "dynamic": getattr(o, "dynamic", None)} for o in scene.objects]
 
 
 def _template_captions(objects, names, motions, extent, camera_caption, fps, metric: bool) -> tuple[dict, dict]:
     """Every level from the measurements, with its template producer."""
     object_captions = {}
     for obj in objects:
-        i = int(obj["id"])
+        i = obj.id
         relations = {}
         if motions[i] is not None:
             for other in objects:
-                j = int(other["id"])
+                j = other.id
                 if j != i and motions[j] is not None and (rel := object_relation(motions[i], motions[j], fps, metric=metric)) is not None:
                     relations[names[j]] = rel
-        object_captions[str(i)] = describe_object(names[i], motions[i], relations, dynamic=obj.get("dynamic"), metric=metric)
-    categories = {int(o["id"]): o.get("category") for o in objects}
+        object_captions[str(i)] = describe_object(names[i], motions[i], relations, dynamic=obj.dynamic, metric=metric)
+    categories = {o.id: o.category for o in objects}
     scene_caption = describe_scene(names, categories, motions, extent, camera_caption, metric=metric)
     captions = {"objects": object_captions, "scene": scene_caption, "camera": camera_caption, "summary": template_summary(scene_caption, object_captions)}
     sources = {"objects": _producer("object_caption"), "scene": _producer("scene_caption"), "camera": _producer("camera_motion"), "summary": _producer("summary")}
     return captions, sources
 
 
-def _model_object_captions(captioner: ModelCaptioner, scene, artefacts, objects, frame, cfg) -> dict[int, tuple[str, str]]:
+def _model_object_captions(captioner: ModelCaptioner, view: SceneView, objects: list[StageObject], frame, cfg: CaptionsConfig) -> dict[int, tuple[str, str]]:
     """Object id -> ``(caption, producer)`` for every object visible in the instance masks."""
-    read_mask = frame_reader(scene, artefacts, "instance_mask")
-    if read_mask is None:
-        warnings.warn(f"scene {scene.id}: no instance masks, so the objects get no model captions", stacklevel=3)
+    if not view.has("instance_mask"):
+        warnings.warn(f"scene {view.scene.id}: no instance masks, so the objects get no model captions", stacklevel=3)
         return {}
-    T = len(artefacts["frame_indices"])
-    masks = [np.asarray(read_mask(t)) for t in range(T)]
-    timestamps = artefacts["timestamps"]
+    T = view.num_frames
+    masks = [np.asarray(view.instance_mask(t)) for t in range(T)]
+    timestamps = view.timestamps
     out = {}
     for obj in objects:
-        obj_id = int(obj["id"])
+        obj_id = obj.id
         visible = [t for t in range(T) if np.any(masks[t] == obj_id)]
         if not visible:
             continue
         shown = _evenly(visible, cfg.object_frames)
         frames = [frame(t) for t in shown]
         object_masks = [resize_longest_side(np.where(masks[t] == obj_id, 255, 0).astype(np.uint8), cfg.image_side) >= 128 for t in shown]
-        out[obj_id] = captioner.object_caption(frames, object_masks, [float(timestamps[t]) for t in shown], obj.get("category"))
+        out[obj_id] = captioner.object_caption(frames, object_masks, [float(timestamps[t]) for t in shown], obj.category)
     return out

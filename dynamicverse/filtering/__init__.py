@@ -6,22 +6,22 @@ score, a VLM judgement, and the ``filter`` pipeline stage.
 * :mod:`~dynamicverse.filtering.model`: the random forest from features to a 0-5 score, saved as JSON;
 * :mod:`~dynamicverse.filtering.judge`: the VLM judgement that excludes unsuitable videos;
 * :mod:`~dynamicverse.filtering.catalog`: features and scores of a written dataset, into its catalog;
-* :mod:`~dynamicverse.filtering.stage`: the ``filter`` stage (artefacts ``quality``,
-  ``quality_verdict``, ``quality_sources``).
+* :mod:`~dynamicverse.filtering.stage`: the ``filter`` pipeline stage (:class:`FilterStage`,
+  :class:`FilterConfig`; artefacts ``quality``, ``quality_verdict``, ``quality_sources``).
 
 The command line is ``dynamicverse filter features|train|score`` (docs/annotations.md).
 """
 
 from dynamicverse.filtering.features import FEATURE_NAMES, FEATURES_VERSION, FeatureReport, VideoClip, compute_features, load_clip
 from dynamicverse.filtering.model import QualityModel, train_quality_model
-from dynamicverse.filtering.stage import Filter, FilterConfig
+from dynamicverse.filtering.stage import FilterConfig, FilterStage
 
 __all__ = [
     "FEATURE_NAMES",
     "FEATURES_VERSION",
     "FeatureReport",
-    "Filter",
     "FilterConfig",
+    "FilterStage",
     "QualityModel",
     "VideoClip",
     "compute_features",

@@ -93,9 +93,11 @@ class FeatureReport:
 
 def clip_facts(sources: dict[str, str]) -> dict[str, bool]:
     """``K_measured_per_frame`` and ``depth_is_metric`` of :func:`load_clip` from a scene's
-    producers of ``K`` and ``depth`` (``geometry_sources`` or the stored provenance): intrinsics
-    are measured per frame when they are ground truth; depth lacks a metric scale when the
-    reconstruction ran without a depth prior (``depth_prior=constant``)."""
+    producers of ``K`` and ``depth`` (``geometry_sources`` or the stored provenance of a written
+    dataset): intrinsics are measured per frame when they are ground truth; depth lacks a metric
+    scale when the reconstruction ran without a depth prior (``depth_prior=constant``). In the
+    pipeline, the ``filter`` stage takes ``depth_is_metric`` from the ``reconstruct`` stage's
+    ``geometry_metric`` artefact instead; a written dataset has only its provenance."""
     return {
         "K_measured_per_frame": sources.get("K", "").startswith("ground_truth"),
         "depth_is_metric": "depth_prior=constant" not in sources.get("depth", ""),

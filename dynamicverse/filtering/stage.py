@@ -25,9 +25,9 @@ import numpy as np
 from dynamicverse.builders.base import SourceScene
 from dynamicverse.filtering.catalog import quality_sources
 from dynamicverse.filtering.features import FEATURE_NAMES, clip_facts, compute_features, load_clip, sample_indices
-from dynamicverse.pipeline.stages import EXCLUDED, SOURCE, cameras, frame_reader
+from dynamicverse.pipeline.artefacts import EXCLUDED, SOURCE, SceneView, Stage
 
-__all__ = ["Filter", "FilterConfig"]
+__all__ = ["FilterConfig", "FilterStage"]
 
 
 @dataclass
@@ -77,18 +77,18 @@ class FilterConfig:
             raise ValueError(f"judge_retries must be >= 0, got {self.judge_retries}")
 
 
-class Filter:
+class FilterStage(Stage):
     """Quality features, score and keep/drop verdict of a scene; see the module docstring."""
 
     name = "filter"
-    inputs = (SOURCE, "frame_indices", "K", "cam2world", "depth", "dynamic_mask", "geometry_sources")
+    inputs = (SOURCE, "frame_indices", "K", "cam2world", "depth", "dynamic_mask", "geometry_sources", "geometry_metric")
     outputs = ("quality", "quality_verdict", "quality_sources", EXCLUDED)
     version = 1
     cacheable = True
     config_class: ClassVar[type] = FilterConfig
 
     def __init__(self, config: FilterConfig | None = None) -> None:
-        self.config = config or FilterConfig()
+        super().__init__(config)
         self._model = None
         self._judge = None
 
@@ -118,17 +118,18 @@ class Filter:
     def run(self, scene: SourceScene, artefacts: dict) -> dict:
         cfg = self.config
         model = self.quality_model()
-        indices = artefacts["frame_indices"]
-        K, cam2world = cameras(scene, artefacts)
+        view = SceneView(scene, artefacts)
+        K, cam2world = view.cameras()
         clip = load_clip(
-            len(indices),
-            lambda t: scene.load_rgb(int(indices[t])),
+            view.num_frames,
+            view.rgb,
             max_frames=cfg.max_frames,
             cam2world=cam2world,
             K=K,
-            load_depth=frame_reader(scene, artefacts, "depth"),
-            load_dynamic_mask=frame_reader(scene, artefacts, "dynamic_mask"),
-            **clip_facts(artefacts.get("geometry_sources", {})),
+            load_depth=view.reader("depth"),
+            load_dynamic_mask=view.reader("dynamic_mask"),
+            K_measured_per_frame=clip_facts(artefacts.get("geometry_sources", {}))["K_measured_per_frame"],
+            depth_is_metric=view.geometry_metric,
         )
         report = compute_features(clip, cfg.scores)
         score = None if model is None else float(model.predict([report.values])[0])
@@ -137,7 +138,7 @@ class Filter:
         if score is not None and score < cfg.threshold:
             reasons.append(f"quality score {score:.2f} is below the threshold {cfg.threshold:g}")
         if cfg.judge is not None:
-            judgement = self._judgement(scene, indices)
+            judgement = self._judgement(view)
             sources["quality.judgement"] = judgement.producer
             if not judgement.suitable:
                 reasons.append(f"the VLM judged the video unsuitable: {judgement.reason}")
@@ -150,11 +151,11 @@ class Filter:
             out[EXCLUDED] = reasons
         return out
 
-    def _judgement(self, scene: SourceScene, indices: np.ndarray):
+    def _judgement(self, view: SceneView):
         from dynamicverse.captions.model import resize_longest_side
         from dynamicverse.filtering.judge import judge_video
 
         cfg = self.config
-        shown = sample_indices(len(indices), cfg.judge_frames)
-        frames = [resize_longest_side(scene.load_rgb(int(indices[t])), cfg.judge_image_side) for t in shown]
-        return judge_video(self.judge(), frames, shown, len(indices), retries=cfg.judge_retries, prompt_version=cfg.judge_prompt_version)
+        shown = sample_indices(view.num_frames, cfg.judge_frames)
+        frames = [resize_longest_side(view.rgb(int(t)), cfg.judge_image_side) for t in shown]
+        return judge_video(self.judge(), frames, shown, view.num_frames, retries=cfg.judge_retries, prompt_version=cfg.judge_prompt_version)

@@ -9,8 +9,8 @@
 * :mod:`~dynamicverse.objects.regions`: connected regions tracked through time by flow, with
   stable ids (used by the offline motion segmentation and by the merge);
 * :mod:`~dynamicverse.objects.evaluate`: match scores against true instance masks;
-* :mod:`~dynamicverse.objects.stage`: the ``objects`` pipeline stage (:class:`Objects`,
-  :class:`ObjectsConfig`), loaded on first use so the pipeline package can import it freely.
+* :mod:`~dynamicverse.objects.stage`: the ``objects`` pipeline stage (:class:`ObjectsStage`,
+  :class:`ObjectsConfig`).
 
 See docs/annotations.md ("Moving objects").
 """
@@ -20,10 +20,11 @@ from __future__ import annotations
 from dynamicverse.objects.evaluate import instance_match
 from dynamicverse.objects.keyframes import motion_keyframes, motion_scores, select_keyframes
 from dynamicverse.objects.regions import connected_regions, track_regions, warp_mask
+from dynamicverse.objects.stage import ObjectsConfig, ObjectsStage
 
 __all__ = [
-    "Objects",
     "ObjectsConfig",
+    "ObjectsStage",
     "connected_regions",
     "instance_match",
     "motion_keyframes",
@@ -33,10 +34,3 @@ __all__ = [
     "warp_mask",
 ]
 
-
-def __getattr__(name: str):
-    if name in ("Objects", "ObjectsConfig"):
-        from dynamicverse.objects import stage
-
-        return getattr(stage, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

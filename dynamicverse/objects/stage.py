@@ -30,9 +30,9 @@ import numpy as np
 
 from dynamicverse.builders.base import SourceScene
 from dynamicverse.errors import ConfigError
-from dynamicverse.pipeline.stages import SOURCE, frame_reader
+from dynamicverse.pipeline.artefacts import SOURCE, SceneView, Stage
 
-__all__ = ["BACKENDS", "Objects", "ObjectsConfig"]
+__all__ = ["BACKENDS", "ObjectsConfig", "ObjectsStage"]
 
 #: Values of ``ObjectsConfig.backend``.
 BACKENDS = ("offline", "model")
@@ -103,7 +103,7 @@ class ObjectsConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
-class Objects:
+class ObjectsStage(Stage):
     """Moving-object recovery as a pipeline stage (see the module docstring).
 
     Args:
@@ -125,7 +125,7 @@ class Objects:
     config_class: ClassVar[type] = ObjectsConfig
 
     def __init__(self, config: ObjectsConfig | None = None, *, chat=None, segmenter=None) -> None:
-        self.config = config or ObjectsConfig()
+        super().__init__(config)
         self.chat, self.segmenter = chat, segmenter
         if self.config.backend == "model":
             for what, given, spec in (("vlm", chat, self.config.vlm), ("segmenter", segmenter, self.config.segmenter)):
@@ -141,18 +141,18 @@ class Objects:
         from dynamicverse.objects.keyframes import motion_keyframes
 
         cfg = self.config
-        frames = np.stack([scene.load_rgb(int(i)) for i in artefacts["frame_indices"]])
+        view = SceneView(scene, artefacts)
+        frames = view.rgb_stack()
         flow = FlowCache(get_flow_model(cfg.flow_model, **cfg.flow_model_options), frames)
         keyframes = motion_keyframes(flow, len(frames), ratio=cfg.keyframe_ratio, min_gap=cfg.keyframe_min_gap, max_count=cfg.max_keyframes)
-        source_masks = frame_reader(scene, artefacts, "instance_mask") if cfg.use_source else None
-        if source_masks is not None:
-            out = _source_objects(scene, source_masks, len(frames))
+        if cfg.use_source and view.has("instance_mask"):
+            out = _source_objects(view)
         elif cfg.use_source and scene.objects:
             # annotated on some frames only (SA-V, BURST, DAVIS's sparse samples): the source's
             # objects and categories stand; its sparse masks are not stored (docs/pipeline.md)
             out = {"objects_sources": {"objects.categories": f"ground_truth:{scene.source}"}}
         elif cfg.backend == "offline":
-            out = self._motion_objects(scene, artefacts, flow, len(frames))
+            out = self._motion_objects(view, flow)
         else:
             out = self._model_objects(frames, keyframes, flow)
         return {**out, "keyframes": keyframes}
@@ -161,11 +161,11 @@ class Objects:
         cfg = self.config
         return {"min_region_px": cfg.min_region_px, "min_track_frames": cfg.min_track_frames, "min_overlap": cfg.min_overlap, "max_missing": cfg.max_missing}
 
-    def _motion_objects(self, scene: SourceScene, artefacts: dict, flow, num_frames: int) -> dict:
+    def _motion_objects(self, view: SceneView, flow) -> dict:
         """Offline default: the dynamic masks' regions tracked through time, category unknown."""
         from dynamicverse.objects.regions import track_regions
 
-        masks, origin = _dynamic_masks(scene, artefacts, flow, num_frames)
+        masks, origin = _dynamic_masks(view, flow)
         instance = track_regions(masks, flow, **self._tracking())
         objects = [{"id": k, "category": "unknown", "dynamic": True} for k in range(1, int(instance.max()) + 1)]
         producer = f"{MOTION_SEGMENTATION}:dynamic_mask={origin},flow={self.config.flow_model}"
@@ -201,28 +201,27 @@ def _with_device(spec: str, options: dict, device: str) -> dict:
     return {"device": device, **options} if str(spec).startswith("transformers:") else dict(options)
 
 
-def _dynamic_masks(scene: SourceScene, artefacts: dict, flow, num_frames: int) -> tuple[np.ndarray, str]:
+def _dynamic_masks(view: SceneView, flow) -> tuple[np.ndarray, str]:
     """(T, H, W) bool dynamic masks of the curated frames and where they came from: the
     ``reconstruct`` stage's, the source's, or epipolar masks computed here from ``flow``."""
-    read = frame_reader(scene, artefacts, "dynamic_mask")
-    if read is not None:
-        origin = "reconstruct" if "dynamic_mask" in artefacts else f"source:{scene.source}"
-        return np.stack([np.asarray(read(t), dtype=bool) for t in range(num_frames)]), origin
+    if view.has("dynamic_mask"):
+        origin = "reconstruct" if view.produced("dynamic_mask") else f"source:{view.scene.source}"
+        return np.stack([np.asarray(view.dynamic_mask(t), dtype=bool) for t in range(view.num_frames)]), origin
     from dynamicverse.reconstruction.masking import epipolar_masks
 
-    return epipolar_masks(flow, num_frames), "epipolar"
+    return epipolar_masks(flow, view.num_frames), "epipolar"
 
 
-def _source_objects(scene: SourceScene, read_mask, num_frames: int) -> dict:
+def _source_objects(view: SceneView) -> dict:
     """The source's objects (instance ids the masks hold but the source does not list get
     category ``"unknown"``); its masks stay where they are (no ``instance_mask`` output)."""
-    listed = {obj.id: {"id": int(obj.id), "category": obj.category, "dynamic": obj.dynamic} for obj in scene.objects}
+    listed = {obj.id: obj.as_dict() for obj in view.source_objects()}
     present = set()
-    for t in range(num_frames):
-        present.update(int(v) for v in np.unique(read_mask(t)) if v != 0)
+    for t in range(view.num_frames):
+        present.update(int(v) for v in np.unique(view.instance_mask(t)) if v != 0)
     for missing in sorted(present - set(listed)):
         listed[missing] = {"id": missing, "category": "unknown", "dynamic": None}
-    truth = f"ground_truth:{scene.source}"
+    truth = f"ground_truth:{view.scene.source}"
     return {
         "objects": [listed[k] for k in sorted(listed)],
         "objects_sources": {"instance_mask": truth, "objects.categories": truth, "objects.dynamic": truth},

@@ -18,8 +18,8 @@ _LAZY = {
     "BuildReport": "dynamicverse.pipeline.building",
     "PipelineConfig": "dynamicverse.pipeline.config",
     "ConfigError": "dynamicverse.pipeline.config",
-    "default_graph": "dynamicverse.pipeline.stages",
-    "validate_graph": "dynamicverse.pipeline.stages",
+    "default_graph": "dynamicverse.pipeline.graph",
+    "validate_graph": "dynamicverse.pipeline.graph",
 }
 
 __all__ = list(_LAZY)

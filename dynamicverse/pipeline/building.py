@@ -150,7 +150,7 @@ def build(
     """
     from dynamicverse.builders import get_builder
     from dynamicverse.pipeline.config import as_pipeline_config
-    from dynamicverse.pipeline.stages import default_graph
+    from dynamicverse.pipeline.graph import default_graph
 
     start = time.perf_counter()
     if executor not in EXECUTORS:

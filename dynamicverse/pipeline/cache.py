@@ -1,7 +1,7 @@
 """Per-scene cache of stage outputs: ``OUT/.dynamicverse/cache/<scene>/<stage>-<key>.npz``.
 
 A stage's key hashes its name, version and config with the keys of whatever produced its
-inputs (the source's key for :data:`~dynamicverse.pipeline.stages.SOURCE`), so changing one
+inputs (the source's key for :data:`~dynamicverse.pipeline.artefacts.SOURCE`), so changing one
 stage's config changes the keys of that stage and of the stages that read from it, and only
 those run again. Keys depend on names and configs only, never on data: they are known before
 a scene is loaded. The source key covers the builder, its root folder, its options and the
@@ -21,6 +21,7 @@ import zipfile
 import numpy as np
 
 from dynamicverse.io.atomic import publish, tmp_name
+from dynamicverse.pipeline.artefacts import SOURCE, config_hash
 
 #: Folder of a build's own files inside its output directory.
 STATE_DIR = ".dynamicverse"
@@ -38,8 +39,6 @@ def source_key(builder, scene_id: str) -> str:
 
 def stage_keys(stages, source: str) -> dict[str, str]:
     """Stage name -> cache key, for a validated stage list and the scene's :func:`source_key`."""
-    from dynamicverse.pipeline.stages import SOURCE, config_hash
-
     producer = {SOURCE: source}
     keys: dict[str, str] = {}
     for stage in stages:

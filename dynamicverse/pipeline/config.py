@@ -15,12 +15,13 @@ import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 
-from dynamicverse.boxes import BoxesConfig
+from dynamicverse.boxes.stage import BoxesConfig
 from dynamicverse.captions.stage import CaptionsConfig
 from dynamicverse.errors import ConfigError
 from dynamicverse.filtering.stage import FilterConfig
 from dynamicverse.objects.stage import ObjectsConfig
-from dynamicverse.pipeline.stages import CurateConfig, ReconstructStageConfig, WriteConfig, config_hash
+from dynamicverse.pipeline.artefacts import config_hash
+from dynamicverse.pipeline.stages import CurateConfig, ReconstructStageConfig, WriteConfig
 
 
 @dataclass
@@ -54,7 +55,7 @@ class PipelineConfig:
         return _build(cls, data, "", file)
 
     def stage_hashes(self) -> dict[str, str]:
-        """Stage name -> hash of its resolved config (:func:`~dynamicverse.pipeline.stages.config_hash`)."""
+        """Stage name -> hash of its resolved config (:func:`~dynamicverse.pipeline.artefacts.config_hash`)."""
         return {f.name: config_hash(getattr(self, f.name)) for f in fields(self)}
 
 

@@ -1,145 +1,38 @@
-"""The stages of DynamicGen (paper section 3) and the stage graph that runs them per scene.
+"""The pipeline's own stages: ``curate``, ``reconstruct`` and ``write`` (:class:`AssembleStage`).
 
-A stage reads a :class:`~dynamicverse.builders.base.SourceScene` and the artefacts of earlier
-stages, and returns new artefacts (numpy arrays, or small JSON-able dicts). It declares
+The stage contract (declarations, :class:`~dynamicverse.pipeline.artefacts.SceneView`) is in
+:mod:`dynamicverse.pipeline.artefacts`; the graph that runs the stages in order is in
+:mod:`dynamicverse.pipeline.graph`. The semantic stages of the paper live beside the code
+they run: :class:`~dynamicverse.filtering.stage.FilterStage`,
+:class:`~dynamicverse.objects.stage.ObjectsStage`, :class:`~dynamicverse.boxes.stage.BoxesStage`
+and :class:`~dynamicverse.captions.stage.CaptionsStage`.
 
-* ``name``: its config section and cache file prefix;
-* ``inputs``: the artefacts it reads, :data:`SOURCE` standing for the source scene itself;
-* ``outputs``: the artefacts it may produce;
-* ``version``: bumped whenever its behaviour changes (a new version invalidates its cache);
-* ``config``: an instance of its config dataclass (``config_class``);
-* ``num_gpus``: GPUs one run needs (a Ray task of the scene requests the most of its stages);
-* ``cacheable``: whether its outputs are stored in the per-scene cache.
+The graph is ``curate -> reconstruct -> filter -> objects -> boxes -> captions -> write``.
+:class:`AssembleStage` (config section and cache name ``write``) comes last: it assembles the
+:class:`~dynamicverse.schemas.Scene` that the runner streams into the dataset. It takes every
+artefact named ``*_sources`` (a dict modality -> producer) into the scene's provenance; the
+other names it turns into scene fields are listed in its docstring.
 
-Artefacts share names with the modalities they hold. A stage may leave an output out when
-the source already carries that data and the stage keeps it (``reconstruct`` on a scene with
-metric ground truth): later stages and the writer then read it from the source, through
-:func:`frame_reader` and :func:`cameras`.
-
-The graph (:func:`default_graph`) is ``curate -> reconstruct -> filter -> objects -> boxes ->
-captions -> write``: the semantic stages of the paper (quality filtering, moving-object
-recovery, 3D boxes, captions; their classes live in :mod:`dynamicverse.filtering`,
-:mod:`dynamicverse.objects`, :mod:`dynamicverse.boxes`, :mod:`dynamicverse.captions`) run
-between the reconstruction and the writer. A new stage needs a class, a config dataclass, a
-section of :class:`~dynamicverse.pipeline.config.PipelineConfig`, and a place in :func:`default_graph`.
-The writer takes every artefact named ``*_sources`` (a dict modality -> producer) into the
-scene's provenance; the names it turns into scene fields are listed in :class:`Write`.
+A new stage is one module (a :class:`~dynamicverse.pipeline.artefacts.Stage` subclass and
+its config dataclass, importing only :mod:`dynamicverse.pipeline.artefacts` and its own domain
+code) plus its config section in :class:`~dynamicverse.pipeline.config.PipelineConfig` and
+its place in :func:`~dynamicverse.pipeline.graph.default_graph`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import warnings
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, is_dataclass
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from dynamicverse.builders.base import SourceScene
-from dynamicverse.errors import BuilderError, SchemaError
 from dynamicverse.io.writer import DEFAULT_MAX_SHARD_BYTES
-from dynamicverse.pipeline.artefacts import EXCLUDED, SCENE, SOURCE  # noqa: F401  (re-exported until the stages move)
+from dynamicverse.pipeline.artefacts import PER_FRAME, SCENE, SOURCE, SceneView, Stage
 from dynamicverse.reconstruction.config import ReconstructionConfig
 
-@runtime_checkable
-class Stage(Protocol):
-    """What the runner needs of a stage (see the module docstring)."""
-
-    name: str
-    inputs: tuple[str, ...]
-    outputs: tuple[str, ...]
-    version: int
-    num_gpus: float
-    cacheable: bool
-    config: Any
-
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
-        """New artefacts of ``scene``, given those of earlier stages (a subset of ``outputs``)."""
-        ...
-
-
-def config_hash(config) -> str:
-    """16 hex digits of SHA-256 over a config dataclass's fields (stable across runs and machines)."""
-    text = json.dumps(asdict(config) if is_dataclass(config) else config, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def pipeline_hash(stages) -> str:
-    """16 hex digits of SHA-256 over every stage's name, version and config hash, in order."""
-    text = json.dumps([[s.name, s.version, config_hash(s.config)] for s in stages])
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def validate_graph(stages) -> None:
-    """Check a stage list: unique names; each input produced by the source or an earlier stage;
-    only the last stage is uncached and it alone produces :data:`SCENE`.
-
-    Raises:
-        ValueError: naming the stage and the input that nothing produces.
-    """
-    if not stages:
-        raise ValueError("the stage graph is empty")
-    available, names = {SOURCE}, set()
-    for i, stage in enumerate(stages):
-        if not isinstance(stage, Stage):
-            raise ValueError(f"stage {i} ({stage!r}) lacks part of the Stage protocol (name, inputs, outputs, version, num_gpus, cacheable, config, run)")
-        if stage.name in names:
-            raise ValueError(f"two stages are named {stage.name!r}")
-        names.add(stage.name)
-        missing = [name for name in stage.inputs if name not in available]
-        if missing:
-            raise ValueError(f"stage {stage.name!r} reads {missing}, which neither the source nor an earlier stage produces")
-        last = i == len(stages) - 1
-        if (SCENE in stage.outputs) != last or stage.cacheable == last:
-            raise ValueError(f"stage {stage.name!r}: only the last stage produces {SCENE!r}, and it is the only one not cached")
-        available.update(stage.outputs)
-
-
-# -- reading the current data of a scene ------------------------------------------------
-
-
-def frame_reader(scene: SourceScene, artefacts: dict, name: str) -> Callable[[int], np.ndarray] | None:
-    """Curated frame ``t`` -> its ``name`` array (``depth``, ``dynamic_mask``, ``instance_mask``):
-    a stage's artefact when one produced it, else the source's at the source frame index;
-    ``None`` when neither has it for every curated frame."""
-    if name in artefacts:
-        return lambda t: artefacts[name][t]
-    indices = artefacts["frame_indices"]
-    if name == "depth":
-        return None if scene.load_depth is None else lambda t: scene.load_depth(int(indices[t]))
-    if name == "dynamic_mask":
-        return None if scene.load_dynamic_mask is None else lambda t: scene.load_dynamic_mask(int(indices[t]))
-    if name == "instance_mask":
-        return _source_instance_masks(scene, indices)
-    raise KeyError(f"no per-frame data called {name!r}")
-
-
-def _source_instance_masks(scene: SourceScene, indices: np.ndarray):
-    """The source's instance masks at the curated frames, when every one of them is annotated."""
-    if scene.load_instance_mask is None:
-        return None
-    if scene.annotated_frames is not None and not set(indices.tolist()) <= set(scene.annotated_frames):
-        return None
-
-    def load(t: int) -> np.ndarray:
-        mask = scene.load_instance_mask(int(indices[t]))
-        if mask is None:
-            raise BuilderError("the source gave no instance mask for a frame it annotates", scene=scene.id, frame=int(indices[t]), field="instance_mask")
-        return mask
-
-    return load
-
-
-def cameras(scene: SourceScene, artefacts: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``(K (T, 3, 3), cam2world (T, 4, 4))`` of the curated frames: a stage's, else the source's."""
-    indices = artefacts["frame_indices"]
-    K = artefacts["K"] if "K" in artefacts else None if scene.K is None else scene.K[indices]
-    cam2world = artefacts["cam2world"] if "cam2world" in artefacts else None if scene.cam2world is None else scene.cam2world[indices]
-    if K is None or cam2world is None:
-        raise SchemaError("no cameras: the source has none and no stage produced them", scene=scene.id, field="K" if K is None else "cam2world")
-    return K, cam2world
+__all__ = ["AssembleStage", "CurateConfig", "CurateStage", "ReconstructStage", "ReconstructStageConfig", "WriteConfig"]
 
 
 # -- curate -------------------------------------------------------------------------------
@@ -162,7 +55,7 @@ class CurateConfig:
             raise ValueError(f"max_frames must be >= 1, got {self.max_frames}")
 
 
-class Curate:
+class CurateStage(Stage):
     """Selects the frames the rest of the pipeline sees.
 
     Outputs ``frame_indices`` (T,) int64 source frame indices, ``timestamps`` (T,) float64
@@ -176,9 +69,6 @@ class Curate:
     num_gpus = 0
     cacheable = True
     config_class: ClassVar[type] = CurateConfig
-
-    def __init__(self, config: CurateConfig | None = None) -> None:
-        self.config = config or CurateConfig()
 
     def run(self, scene: SourceScene, artefacts: dict) -> dict:
         step = 1 if self.config.fps is None else max(1, round(scene.fps / self.config.fps))
@@ -213,27 +103,27 @@ class ReconstructStageConfig(ReconstructionConfig):
     """Where residuals are evaluated: ``"cpu"`` or ``"cuda"`` (which makes the stage ask for a GPU)."""
 
 
-class Reconstruct:
+class ReconstructStage(Stage):
     """Cameras, metric depth and dynamic masks of the curated frames.
 
     A scene with metric depth, intrinsics and poses keeps them (provenance ``ground_truth``)
-    and the stage outputs only ``geometry_sources``. Otherwise :func:`dynamicverse.reconstruct`
+    and the stage outputs only ``geometry_sources`` and ``geometry_metric``. Otherwise :func:`dynamicverse.reconstruct`
     runs with the source's depth as prior when it has some (backend ``"given"``), else the
     configured depth model; the source's intrinsics (if any) are the focal-length guess, and
     its instance masks the semantic masks when every curated frame is annotated. Outputs
     ``K`` (T, 3, 3), ``cam2world`` (T, 4, 4), ``depth`` (T, H, W) float32, ``dynamic_mask``
-    (T, H, W) bool and ``geometry_sources``.
+    (T, H, W) bool, ``geometry_sources`` and ``geometry_metric`` (0-d bool: False when the
+    reconstruction ran without a depth prior, the ``constant`` depth model, so that cameras and
+    depth have an unknown scale; later stages read it as
+    :attr:`~dynamicverse.pipeline.artefacts.SceneView.geometry_metric`).
     """
 
     name = "reconstruct"
     inputs = (SOURCE, "frame_indices")
-    outputs = ("K", "cam2world", "depth", "dynamic_mask", "geometry_sources")
+    outputs = ("K", "cam2world", "depth", "dynamic_mask", "geometry_sources", "geometry_metric")
     version = 1
     cacheable = True
     config_class: ClassVar[type] = ReconstructStageConfig
-
-    def __init__(self, config: ReconstructStageConfig | None = None) -> None:
-        self.config = config or ReconstructStageConfig()
 
     @property
     def num_gpus(self) -> float:
@@ -242,25 +132,27 @@ class Reconstruct:
     def run(self, scene: SourceScene, artefacts: dict) -> dict:
         if not scene.needs_reconstruction:
             kept = ("K", "cam2world", "depth") + (("dynamic_mask",) if scene.load_dynamic_mask is not None else ())
-            return {"geometry_sources": {name: f"ground_truth:{scene.source}" for name in kept}}
+            return {"geometry_sources": {name: f"ground_truth:{scene.source}" for name in kept}, "geometry_metric": np.True_}
         from dynamicverse.models import get_depth_model, get_flow_model, get_tracker
         from dynamicverse.reconstruction.api import reconstruct
 
         cfg = self.config
-        indices = artefacts["frame_indices"]
-        frames = np.stack([scene.load_rgb(int(i)) for i in indices])
+        view = SceneView(scene, artefacts)
+        indices = view.frame_indices
+        frames = view.rgb_stack()
+        metric = True
         if scene.load_depth is not None:
-            depth = np.stack([scene.load_depth(int(i)) for i in indices])
-            depth_model = get_depth_model("given", depth=depth, source=f"source:{scene.source}")
+            depth_model = get_depth_model("given", depth=view.stack("depth"), source=f"source:{scene.source}")
         else:
             depth_model = get_depth_model(cfg.depth_model, **cfg.depth_model_options)
             if cfg.depth_model == "constant":
+                metric = False
                 warnings.warn(
                     "no depth prior (depth_model='constant'): cameras are recovered up to an "
                     "unknown scale and depth is not metric; configure reconstruct.depth_model for metric results",
                     stacklevel=2,
                 )
-        masks = _semantic_masks(scene, indices)
+        masks = _semantic_masks(view)
         result = reconstruct(
             frames,
             K_prior=None if scene.K is None else scene.K[indices[0]],
@@ -279,16 +171,18 @@ class Reconstruct:
             "depth": result.depth.astype(np.float32),
             "dynamic_mask": result.dynamic_mask.astype(bool),
             "geometry_sources": {name: producer for name in ("K", "cam2world", "depth", "dynamic_mask")},
+            "geometry_metric": np.bool_(metric),
         }
 
 
-def _semantic_masks(scene: SourceScene, indices: np.ndarray) -> np.ndarray | None:
-    """(T, H, W) bool: annotated instances of the curated frames, when every one is annotated."""
-    load = _source_instance_masks(scene, indices)
-    return None if load is None else np.stack([load(t) > 0 for t in range(len(indices))])
+def _semantic_masks(view: SceneView) -> np.ndarray | None:
+    """(T, H, W) bool: the source's annotated instances of the curated frames, when every one is annotated."""
+    if not view.has_source_instance_masks():
+        return None
+    return np.stack([view.instance_mask(t) > 0 for t in range(view.num_frames)])
 
 
-# -- write --------------------------------------------------------------------------------
+# -- assemble (the "write" stage) -------------------------------------------------------------
 
 
 @dataclass
@@ -311,14 +205,16 @@ class WriteConfig:
             raise ValueError(f"max_shard_bytes must be positive, got {self.max_shard_bytes}")
 
 
-class Write:
-    """Assembles the :class:`~dynamicverse.schemas.Scene` to store: RGB, cameras, depth,
-    instance and dynamic masks of the curated frames, the objects with their categories and
-    the frames they appear in, and the provenance (pipeline config hash, producer per modality).
+class AssembleStage(Stage):
+    """Assembles the :class:`~dynamicverse.schemas.Scene` to store (the ``write`` stage): RGB,
+    cameras, depth, instance and dynamic masks of the curated frames, the objects with their
+    categories, the frames they appear in, their captions (``captions["objects"]``) and 3D boxes
+    (``boxes``), the scene captions (``captions``), the quality (``quality``) and the provenance
+    (pipeline config hash, producer per modality from every ``*_sources`` artefact).
 
     Its inputs are everything the stages before it produce, so its cache key (the key of the
-    scene's part) changes with any of their configs. The runner streams the scene into the
-    part; the writer's options are this stage's config.
+    scene's part) changes with any of their configs. It writes nothing itself: the runner
+    streams the scene it returns into the part, with this stage's config as the writer's options.
     """
 
     name = "write"
@@ -329,7 +225,7 @@ class Write:
     config_class: ClassVar[type] = WriteConfig
 
     def __init__(self, config: WriteConfig | None = None, *, inputs: tuple[str, ...] = (SOURCE,), pipeline_config_hash: str | None = None) -> None:
-        self.config = config or WriteConfig()
+        super().__init__(config)
         self.inputs = tuple(inputs)
         self.pipeline_config_hash = pipeline_config_hash
 
@@ -337,14 +233,14 @@ class Write:
         from dynamicverse import __version__
         from dynamicverse.schemas import Captions, Frame, Provenance, Quality, Scene, SceneInfo
 
-        T = len(artefacts["frame_indices"])
-        K, cam2world = cameras(scene, artefacts)
-        readers = {name: frame_reader(scene, artefacts, name) for name in ("depth", "instance_mask", "dynamic_mask")}
-        readers = {name: read for name, read in readers.items() if read is not None}
+        view = SceneView(scene, artefacts)
+        T = view.num_frames
+        K, cam2world = view.cameras()
+        modalities = tuple(name for name in PER_FRAME if view.has(name))
         sources = {"rgb": f"source:{scene.source}"}
-        if "instance_mask" in readers and "instance_mask" not in artefacts:
+        if "instance_mask" in modalities and not view.produced("instance_mask"):
             sources["instance_mask"] = f"ground_truth:{scene.source}"
-        if scene.objects and "objects" not in artefacts:
+        if scene.objects and not view.produced("objects"):
             sources["objects.categories"] = f"ground_truth:{scene.source}"
         for name in sorted(artefacts):
             if name.endswith("_sources"):
@@ -356,78 +252,52 @@ class Write:
             num_frames=T,
             height=scene.height,
             width=scene.width,
-            fps=float(artefacts["fps"]),
+            fps=view.fps,
             split=scene.split,
             license=scene.license,
-            modalities=tuple(readers),
-            objects=_scene_objects(scene, artefacts, readers.get("instance_mask"), T),
+            modalities=modalities,
+            objects=_scene_objects(view, artefacts),
             captions=Captions(**{k: captions.get(k) for k in ("scene", "camera", "summary")}),
             quality=Quality(**artefacts.get("quality", {})),
             provenance=Provenance(package_version=__version__, pipeline_config_hash=self.pipeline_config_hash, modality_sources=sources),
         )
-        indices, timestamps = artefacts["frame_indices"], artefacts["timestamps"]
+        timestamps, readers = view.timestamps, {name: view.reader(name) for name in modalities}
 
         def frames():
             for t in range(T):
                 yield Frame(
                     index=t,
                     timestamp=float(timestamps[t]),
-                    rgb=scene.load_rgb(int(indices[t])),
+                    rgb=view.rgb(t),
                     K=K[t],
                     cam2world=cam2world[t],
                     **{name: read(t) for name, read in readers.items()},
                 )
+                view.forget(t)
 
         return {SCENE: Scene(info, frames())}
 
 
-def _scene_objects(scene: SourceScene, artefacts: dict, read_mask, num_frames: int) -> list:
-    """The scene's objects: the ``objects`` artefact (moving-object recovery) or else the
-    source's, each with the curated frames where its id appears in the masks, its caption
+def _scene_objects(view: SceneView, artefacts: dict) -> list:
+    """The scene's objects (:meth:`~dynamicverse.pipeline.artefacts.SceneView.objects`), each
+    with the curated frames where its id appears in the instance masks, its caption
     (``captions["objects"]``) and its 3D boxes (``boxes``), keyed by the object id as a string."""
     from dynamicverse.schemas import Boxes3D, SceneObject
 
-    listed = artefacts.get("objects")
-    if listed is None:
-        listed = [{"id": obj.id, "category": obj.category, "dynamic": obj.dynamic} for obj in scene.objects]
-    visible: dict[int, list[int]] = {int(obj["id"]): [] for obj in listed}
-    if read_mask is not None:
-        for t in range(num_frames):
-            for value in np.unique(read_mask(t)).tolist():
+    listed = view.objects()
+    visible: dict[int, list[int]] = {obj.id: [] for obj in listed}
+    if view.has("instance_mask"):
+        for t in range(view.num_frames):
+            for value in np.unique(view.instance_mask(t)).tolist():
                 if value in visible:
                     visible[value].append(t)
     captions = artefacts.get("captions", {}).get("objects", {})
     boxes = artefacts.get("boxes", {})
     return [
         SceneObject(
-            id=int(obj["id"]), category=obj["category"], frames=visible[int(obj["id"])], dynamic=obj.get("dynamic"),
-            caption=captions.get(str(obj["id"])),
-            boxes=Boxes3D(**boxes[str(obj["id"])]) if str(obj["id"]) in boxes else None,
+            id=obj.id, category=obj.category, frames=visible[obj.id], dynamic=obj.dynamic,
+            caption=captions.get(str(obj.id)),
+            boxes=Boxes3D(**boxes[str(obj.id)]) if str(obj.id) in boxes else None,
         )
         for obj in listed
     ]
-
-
-# -- the graph ----------------------------------------------------------------------------
-
-
-def default_graph(config=None) -> list:
-    """The stages of a :class:`~dynamicverse.pipeline.config.PipelineConfig`, validated."""
-    from dynamicverse.pipeline.config import PipelineConfig
-
-    from dynamicverse.boxes import Boxes
-    from dynamicverse.captions.stage import Captions
-    from dynamicverse.filtering.stage import Filter
-    from dynamicverse.objects.stage import Objects
-
-    config = config or PipelineConfig()
-    stages = [
-        Curate(config.curate), Reconstruct(config.reconstruct), Filter(config.filter), Objects(config.objects),
-        Boxes(config.boxes), Captions(config.captions),
-    ]
-    upstream = tuple(dict.fromkeys([SOURCE, *(name for stage in stages for name in stage.outputs)]))
-    write = Write(config.write, inputs=upstream)
-    write.pipeline_config_hash = pipeline_hash([*stages, write])
-    stages.append(write)
-    validate_graph(stages)
-    return stages
