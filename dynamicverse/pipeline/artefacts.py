@@ -106,9 +106,6 @@ class Stage:
         """New artefacts of ``scene``, given those of earlier stages (a subset of ``outputs``)."""
         raise NotImplementedError
 
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.config!r})"
-
 
 # -- reading a scene ------------------------------------------------------------------------
 
