@@ -260,7 +260,7 @@ class BoxesStage(Stage):
 
     def run(self, scene: SourceScene, artefacts: dict) -> dict:
         view = SceneView(scene, artefacts)
-        read_depth, read_mask = view.reader("depth"), view.reader("instance_mask")
+        read_depth, read_mask = view.reader("depth", keep=False), view.reader("instance_mask", keep=False)  # one pass
         objects = [obj.as_dict() for obj in view.objects()]
         if read_depth is None or read_mask is None or not objects:
             return {"boxes": {}}

@@ -131,7 +131,7 @@ class CaptionsStage(Stage):
         names = object_names([o.as_dict() for o in objects])
         boxes = artefacts.get("boxes") or {}
         motions = {o.id: measure_object(boxes[str(o.id)], cam2world, fps) if str(o.id) in boxes else None for o in objects}
-        read_depth = view.reader("depth")
+        read_depth = view.reader("depth", keep=False)
         extent = None if read_depth is None else measure_scene_extent(read_depth, K, cam2world)
         metric = view.geometry_metric
         scene_depth = None if extent is None else extent.median

@@ -206,7 +206,8 @@ def _dynamic_masks(view: SceneView, flow) -> tuple[np.ndarray, str]:
     ``reconstruct`` stage's, the source's, or epipolar masks computed here from ``flow``."""
     if view.has("dynamic_mask"):
         origin = "reconstruct" if view.produced("dynamic_mask") else f"source:{view.scene.source}"
-        return np.stack([np.asarray(view.dynamic_mask(t), dtype=bool) for t in range(view.num_frames)]), origin
+        read = view.reader("dynamic_mask", keep=False)
+        return np.stack([np.asarray(read(t), dtype=bool) for t in range(view.num_frames)]), origin
     from dynamicverse.reconstruction.masking import epipolar_masks
 
     return epipolar_masks(flow, view.num_frames), "epipolar"
@@ -216,9 +217,9 @@ def _source_objects(view: SceneView) -> dict:
     """The source's objects (instance ids the masks hold but the source does not list get
     category ``"unknown"``); its masks stay where they are (no ``instance_mask`` output)."""
     listed = {obj.id: obj.as_dict() for obj in view.source_objects()}
-    present = set()
+    present, read = set(), view.reader("instance_mask", keep=False)
     for t in range(view.num_frames):
-        present.update(int(v) for v in np.unique(view.instance_mask(t)) if v != 0)
+        present.update(int(v) for v in np.unique(read(t)) if v != 0)
     for missing in sorted(present - set(listed)):
         listed[missing] = {"id": missing, "category": "unknown", "dynamic": None}
     truth = f"ground_truth:{view.scene.source}"

@@ -217,12 +217,14 @@ class SceneView:
             )
         return self._source_masks
 
-    def reader(self, name: str) -> Callable[[int], np.ndarray] | None:
+    def reader(self, name: str, *, keep: bool = True) -> Callable[[int], np.ndarray] | None:
         """Curated frame ``t`` -> its ``name`` array (see :meth:`has`), or ``None`` when the
-        scene lacks it (for functions that take a frame loader)."""
+        scene lacks it (for functions that take a frame loader). ``keep=False`` does not keep
+        what it decodes, for a single pass over the frames (memory stays flat); what the view
+        already holds is still reused."""
         if not self.has(name):
             return None
-        return lambda t: self._frame(name, t)
+        return lambda t: self._frame(name, t, keep)
 
     def stack(self, name: str) -> np.ndarray:
         """(T, ...) every curated frame's ``name`` array (``"rgb"`` or one of :data:`PER_FRAME`),
@@ -230,7 +232,7 @@ class SceneView:
         if name in self.artefacts and name != "rgb":
             return self.artefacts[name]
         if name not in self._stacks:
-            self._stacks[name] = np.stack([self._frame(name, t) for t in range(self.num_frames)])
+            self._stacks[name] = np.stack([self._frame(name, t, keep=False) for t in range(self.num_frames)])
             self._frames.pop(name, None)
         return self._stacks[name]
 
@@ -239,15 +241,18 @@ class SceneView:
         for frames in self._frames.values():
             frames.pop(t, None)
 
-    def _frame(self, name: str, t: int) -> np.ndarray:
+    def _frame(self, name: str, t: int, keep: bool = True) -> np.ndarray:
         if name in self.artefacts and name != "rgb":
             return self.artefacts[name][t]
         if name in self._stacks:
             return self._stacks[name][t]
         frames = self._frames.setdefault(name, {})
-        if t not in frames:
-            frames[t] = self._load(name, t)
-        return frames[t]
+        if t in frames:
+            return frames[t]
+        array = self._load(name, t)
+        if keep:
+            frames[t] = array
+        return array
 
     def _load(self, name: str, t: int) -> np.ndarray:
         """Decode the source's ``name`` at curated frame ``t``."""

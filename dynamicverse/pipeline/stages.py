@@ -179,7 +179,8 @@ def _semantic_masks(view: SceneView) -> np.ndarray | None:
     """(T, H, W) bool: the source's annotated instances of the curated frames, when every one is annotated."""
     if not view.has_source_instance_masks():
         return None
-    return np.stack([view.instance_mask(t) > 0 for t in range(view.num_frames)])
+    read = view.reader("instance_mask", keep=False)
+    return np.stack([read(t) > 0 for t in range(view.num_frames)])
 
 
 # -- assemble (the "write" stage) -------------------------------------------------------------
@@ -261,7 +262,9 @@ class AssembleStage(Stage):
             quality=Quality(**artefacts.get("quality", {})),
             provenance=Provenance(package_version=__version__, pipeline_config_hash=self.pipeline_config_hash, modality_sources=sources),
         )
-        timestamps, readers = view.timestamps, {name: view.reader(name) for name in modalities}
+        timestamps = view.timestamps
+        # the instance masks are read twice (the objects' frames above, then each frame): kept until streamed
+        readers = {name: view.reader(name, keep=name == "instance_mask") for name in modalities}
 
         def frames():
             for t in range(T):
