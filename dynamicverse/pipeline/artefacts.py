@@ -131,9 +131,11 @@ class SceneView:
 
     Per-frame data is indexed by curated frame ``t`` (``0 .. num_frames - 1``); the source
     frame is ``frame_indices[t]``. For each of :data:`PER_FRAME` the view gives a stage's
-    artefact when one produced it, else the source's; a source frame is decoded at most once
-    per view (the arrays are shared: do not modify them). The view reads ``artefacts`` as it
-    is at each call, so one view can serve stages that run one after another.
+    artefact when one produced it, else the source's. What the view decodes it keeps, so a
+    source frame is decoded at most once per view (the arrays are shared: do not modify
+    them); a single pass over the frames reads through ``reader(name, keep=False)`` instead,
+    and a stage streaming the frames drops each one with :meth:`forget`. The view reads
+    ``artefacts`` as it is at each call, so one view can serve stages that run one after another.
 
     Args:
         scene: the source scene.
