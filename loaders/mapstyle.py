@@ -11,12 +11,15 @@ read), so a clip costs its decoding and little else.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+import itertools
+from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 import torch.utils.data
 
+from dynamicverse.errors import ShardError
 from dynamicverse.io.reader import as_dataset
+from dynamicverse.loaders import mix
 from dynamicverse.loaders.items import TIME_KEYS, ObjectTable, build_item, fields_to_decode, resolve_modalities
 
 
@@ -66,18 +69,68 @@ class CatalogView:
         return self.assemble(scene_id, frame_indices, self.dataset.read_frames(scene_id, frame_indices, self.fields))
 
 
+def open_view(src: mix.Source, modalities, transform):
+    """The :class:`~dynamicverse.loaders.CatalogView` of one source; with a shard selection,
+    over the scenes that have frames in those shards."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    dataset = as_dataset(src.source, review=True)
+    if src.shards is not None:
+        listed = {s["name"] for s in dataset.manifest["shards"]}
+        unknown = sorted(set(src.shards) - listed)
+        if unknown:
+            raise ShardError(f"dataset {src.name!r}: shards not listed in the dataset's manifest: {unknown}", file=dataset.root)
+        in_shards = pc.is_in(dataset.frames["shard"], value_set=pa.array(list(src.shards), pa.string()))
+        scene_ids = pc.unique(dataset.frames.filter(in_shards)["scene_id"]).to_pylist()
+        dataset = dataset.filter(pc.field("scene_id").isin(scene_ids))
+    return CatalogView(dataset, modalities, transform)
+
+
+def open_views(srcs: Sequence[mix.Source], modalities, transform) -> list:
+    """One view per source, all loading the same modalities: those requested (checked against
+    every dataset), else those that every scene of every dataset has, so that items collate."""
+    views = [open_view(s, modalities, transform) for s in srcs]
+    if modalities is None and len(views) > 1:
+        common = tuple(m for m in views[0].modalities if all(m in v.modalities for v in views))
+        for view in views:
+            view.modalities, view.fields = common, fields_to_decode(common)
+    return views
+
+
+def selected_frames(view, shards: tuple[str, ...] | None) -> dict[str, np.ndarray] | None:
+    """Per scene of ``view``, a (num_frames,) bool mask of its frames lying in ``shards``
+    (``None`` when all shards are selected)."""
+    if shards is None:
+        return None
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    frames = view.dataset.frames
+    inside = pc.is_in(frames["shard"], value_set=pa.array(list(shards), pa.string())).to_numpy(zero_copy_only=False)
+    return {sid: inside[np.asarray(view.dataset.frame_rows(sid))] for sid in view.scene_ids}
+
+
 class ClipDataset(torch.utils.data.Dataset):
     """Clips of ``clip_len`` frames, ``frame_step`` apart, starting every ``stride`` frames.
 
     Args:
-        source: dataset directory, URL, or an (e.g. filtered) :class:`~dynamicverse.io.reader.Dataset`.
+        source: dataset directory, URL, or an (e.g. filtered) :class:`~dynamicverse.io.reader.Dataset`;
+            or a shard URL, a brace pattern of shards (``"ds/shard-{000000..000009}.tar"``) or a
+            list of shard URLs of one dataset (clips whose frames all lie in those shards); or
+            several datasets with sampling weights, a mapping ``{source: weight}``
+            (:mod:`dynamicverse.loaders.mix`), whose items carry ``item["dataset"]``.
         clip_len: frames per clip (T).
         stride: frames between the starts of consecutive clips of a scene (default ``clip_len``:
             clips do not overlap when ``frame_step`` is 1).
         frame_step: frames between consecutive frames of a clip (temporal subsampling).
         modalities: subset of :data:`~dynamicverse.loaders.items.MODALITIES`; default all that
-            every scene has. Only these are read and decoded.
+            every scene (of every dataset) has. Only these are read and decoded.
         transform: callable applied to each item (see :mod:`dynamicverse.loaders.transforms`).
+        samples_per_epoch: items per epoch (default: the datasets' clips together). Given, or
+            with a mapping, index ``i`` is the ``i``-th item of the epoch's seeded draw (see
+            :meth:`set_epoch`); else index ``i`` is clip ``i`` in scene order.
+        seed: seed of the epoch's draw.
 
     Clips never run past a scene's end; scenes shorter than one clip give no clips.
     """
@@ -91,21 +144,91 @@ class ClipDataset(torch.utils.data.Dataset):
         frame_step: int = 1,
         modalities: Iterable[str] | None = None,
         transform: Callable | None = None,
+        samples_per_epoch: int | None = None,
+        seed: int = 0,
     ) -> None:
         if clip_len < 1 or frame_step < 1 or (stride is not None and stride < 1):
             raise ValueError(f"clip_len, stride and frame_step must be >= 1, got {clip_len}, {stride}, {frame_step}")
-        self.view = CatalogView(source, modalities, transform)
+        self.sources, self.mixed = mix.parse_sources(source)
+        self.sampled = self.mixed or samples_per_epoch is not None
+        self.views = open_views(self.sources, modalities, transform)
+        self.view = self.views[0]
         self.clip_len, self.frame_step = clip_len, frame_step
         self.stride = clip_len if stride is None else stride
-        scenes = [(s, info.num_frames) for s, info in self.view.infos.items()]
-        self.clips = clip_index(scenes, clip_len, self.stride, frame_step)
+        self.samples_per_epoch, self.seed, self.epoch = samples_per_epoch, seed, 0
+        per_dataset = [self._dataset_clips(src, view) for src, view in zip(self.sources, self.views)]
+        #: every dataset's clips ``(scene_id, start)``, one after the other (index space of the draw)
+        self.clips = [clip for clips in per_dataset for clip in clips]
+        self._starts = np.cumsum([0] + [len(c) for c in per_dataset])
+        self._shares: list = []
+        self._order: np.ndarray | None = None
+        if self.sampled:
+            sizes = [len(c) for c in per_dataset]
+            mix.check_sizes(self.sources, sizes, f"clips of {clip_len} frames" if clip_len > 1 else "frames")
+            self._shares = mix.shares(self.sources, sizes, mix.epoch_total(samples_per_epoch, sizes))
+            mix.report(self._shares)
+            self.set_epoch(0)
+
+    def _dataset_clips(self, src, view) -> list[tuple[str, int]]:
+        scenes = [(s, info.num_frames) for s, info in view.infos.items()]
+        clips = clip_index(scenes, self.clip_len, self.stride, self.frame_step)
+        inside = selected_frames(view, src.shards)
+        if inside is None:
+            return clips
+        offsets = self.frame_step * np.arange(self.clip_len)
+        return [(sid, start) for sid, start in clips if inside[sid][start + offsets].all()]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw epoch ``epoch`` of a mix or of ``samples_per_epoch`` (module docstring of
+        :mod:`dynamicverse.loaders.mix`): deterministic given ``seed`` and ``epoch``. Call it in
+        the process that owns the dataset before each epoch's loader starts its workers (not
+        with ``persistent_workers``, whose copies keep the epoch they started with)."""
+        self.epoch = int(epoch)
+        if not self.sampled:
+            return
+        picks = []
+        for dataset, share in enumerate(self._shares):
+            def orders(dataset=dataset, size=share.size):
+                for n in itertools.count():
+                    yield np.random.default_rng([self.seed, self.epoch, mix.SALT, dataset, n]).permutation(size)
+
+            picks.append(self._starts[dataset] + mix.cycled(orders(), share.items))
+        order = np.concatenate(picks)
+        self._order = order[np.random.default_rng([self.seed, self.epoch, mix.SALT]).permutation(len(order))]
+
+    def shares(self) -> list:
+        """What each dataset contributes per epoch (:class:`~dynamicverse.loaders.mix.Share`);
+        empty when the items are not drawn."""
+        return list(self._shares)
+
+    def state_dict(self) -> dict:
+        """The epoch and seed of the draw (a DataLoader's sampler keeps the position)."""
+        return {"epoch": self.epoch, "seed": self.seed}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore the draw of :meth:`state_dict`."""
+        if state["seed"] != self.seed:
+            raise ValueError(f"state was saved with seed {state['seed']}, this dataset has seed {self.seed}")
+        self.set_epoch(state["epoch"])
 
     def __len__(self) -> int:
-        return len(self.clips)
+        return len(self.clips) if self._order is None else len(self._order)
+
+    def clip(self, index: int) -> tuple[int, str, int]:
+        """``(dataset, scene_id, start)`` of item ``index``: the dataset's position in
+        :attr:`sources` and the clip."""
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} items")
+        flat = int(index if self._order is None else self._order[index])
+        dataset = int(np.searchsorted(self._starts, flat % len(self.clips), side="right") - 1)
+        return (dataset, *self.clips[flat])
 
     def __getitem__(self, index: int) -> dict:
-        scene_id, start = self.clips[index]
-        return self.view.read(scene_id, start + self.frame_step * np.arange(self.clip_len))
+        dataset, scene_id, start = self.clip(index)
+        item = self.views[dataset].read(scene_id, start + self.frame_step * np.arange(self.clip_len))
+        if self.mixed:
+            item["dataset"] = self.sources[dataset].name
+        return item
 
 
 def clip_index(scenes: Iterable[tuple[str, int]], clip_len: int, stride: int, frame_step: int) -> list[tuple[str, int]]:
@@ -117,8 +240,17 @@ def clip_index(scenes: Iterable[tuple[str, int]], clip_len: int, stride: int, fr
 class FrameDataset(ClipDataset):
     """One item per frame; tensors have no time dimension (``rgb`` is (3, H, W), ...)."""
 
-    def __init__(self, source, *, modalities: Iterable[str] | None = None, transform: Callable | None = None) -> None:
-        super().__init__(source, 1, stride=1, modalities=modalities, transform=transform)
+    def __init__(
+        self,
+        source,
+        *,
+        modalities: Iterable[str] | None = None,
+        transform: Callable | None = None,
+        samples_per_epoch: int | None = None,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(source, 1, stride=1, modalities=modalities, transform=transform,
+                         samples_per_epoch=samples_per_epoch, seed=seed)
 
     def __getitem__(self, index: int) -> dict:
         return drop_time_dim(super().__getitem__(index))
