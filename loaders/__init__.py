@@ -4,6 +4,8 @@
   through the catalog's byte offsets.
 - :class:`ClipStream`: an ``IterableDataset`` streaming shards over DDP ranks and workers,
   with exact mid-epoch resumption.
+- Several datasets mixed with sampling weights, and shard selection by brace-expanded URLs
+  (:mod:`dynamicverse.loaders.mix`): ``ClipStream({"ds/davis": 0.2, "ds/sav": 0.8}, 16)``.
 - :func:`collate`: batches items with different numbers of objects.
 - Geometry-consistent transforms (:mod:`dynamicverse.loaders.transforms`): resize, crops, flips.
 """
