@@ -6,6 +6,7 @@ import importlib
 import logging
 import math
 
+import pyarrow.compute as pc
 import pytest
 import torch
 
@@ -294,3 +295,20 @@ def test_bad_mixes_are_clear_errors_naming_the_dataset(datasets, tmp_path):
         ClipStream({3: 1.0}, 2)
     with pytest.raises(ValueError, match="samples_per_epoch"):
         ClipStream({a: 1}, 2, samples_per_epoch=0)
+
+
+def test_filtered_views_of_one_root_mix_as_two_datasets(datasets):
+    ds = open_dataset(datasets["a"])
+    short, long = ds.filter(pc.field("num_frames") <= 5), ds.filter(min_frames=6)
+    stream = ClipStream({short: 3, long: 1}, 2, stride=1, samples_per_epoch=24, modalities=["rgb"])
+    root = ds.root
+    assert [s.name for s in stream.sources] == [f"{root}[0]", f"{root}[1]"]
+    assert [s.items for s in stream.shares()] == [18, 6]
+    lengths = {sid: n for sid, n in zip(ds.scenes["scene_id"].to_pylist(), ds.scenes["num_frames"].to_pylist())}
+    items = list(stream)
+    assert len(items) == 24
+    for item in items:  # each item was read through the view it was drawn from
+        assert (lengths[item["scene_id"]] <= 5) == item["dataset"].endswith("[0]")
+    # One source with samples_per_epoch is drawn the same way, without a "dataset" key.
+    one = ClipStream(long, 2, stride=1, samples_per_epoch=5, world_size=2, rank=0, modalities=["rgb"])
+    assert len(one) == 3 and [s.items for s in one.shares()] == [6] and "dataset" not in next(iter(one))
