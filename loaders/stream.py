@@ -29,8 +29,9 @@ seeded epoch orders laid end to end (each order: its shards shuffled, the clips 
 shuffled), so fewer than its size is a subset without replacement taken mostly by whole shards
 and more repeats whole orders (only upsampling repeats items). Each order's run of one shard
 is a unit; the units of all datasets are shuffled together by ``(seed, epoch)`` and
-concatenated into the epoch's ``N`` clips; rank ``r`` takes ``[r N/W, (r+1) N/W)``, then
-step 4 as above. A shard is streamed once per unit it heads in a worker's part.
+concatenated into the epoch's ``N`` clips; rank ``r`` takes ``[r M, (r+1) M)`` with
+``M = N / world_size``, then step 4 as above (a worker streams a shard once for each run of
+that shard's clips in its part).
 """
 
 from __future__ import annotations
