@@ -123,8 +123,13 @@ def build_item(
     timestamp: np.ndarray,
     modalities: Sequence[str],
 ) -> dict:
-    """Assemble one item from per-frame decoded arrays (lists of length T) and cameras (T, ...)."""
-    from dynamicverse.geometry import depth_to_pointmap
+    """Assemble one item from per-frame decoded arrays (lists of length T) and cameras (T, ...).
+
+    ``pointmap`` is unprojected from the float32 depth with
+    :func:`~dynamicverse.geometry.depth_to_pointmap_fast` (the geometry of
+    :func:`~dynamicverse.geometry.depth_to_pointmap`, from the catalog's float64 cameras).
+    """
+    from dynamicverse.geometry import depth_to_pointmap_fast
 
     item: dict = {
         "scene_id": info.id,
@@ -135,8 +140,14 @@ def build_item(
         # (T, H, W, 3) in memory, viewed as (T, 3, H, W): torch's channels_last layout, which
         # saves a strided copy per frame; torch.stack / .contiguous() give the classic layout.
         item["rgb"] = torch.from_numpy(np.stack(decoded["rgb"])).permute(0, 3, 1, 2)
+    depth = None
+    if "depth" in decoded and ("depth" in modalities or "pointmap" in modalities):
+        depth = torch.from_numpy(np.stack(decoded["depth"]))
     for name in OPTIONAL_FRAME_FIELDS:
         if name in decoded and name in modalities:
+            if name == "depth":
+                item[name] = depth
+                continue
             stacked = np.stack(decoded[name])
             item[name] = torch.from_numpy(stacked.astype(np.int32) if name == "instance_mask" else stacked)
     K_t = torch.as_tensor(K, dtype=torch.float32)
@@ -144,8 +155,7 @@ def build_item(
     if "camera" in modalities:
         item["K"], item["cam2world"] = K_t, c2w_t
     if "pointmap" in modalities:
-        depth = torch.from_numpy(np.stack(decoded["depth"]))
-        item["pointmap"] = depth_to_pointmap(depth, K_t, c2w_t)
+        item["pointmap"] = depth_to_pointmap_fast(depth, torch.as_tensor(K), torch.as_tensor(cam2world))
     if "objects" in modalities and objects is not None:
         item["boxes3d"] = torch.from_numpy(objects.boxes[frame_indices])
         item["boxes3d_valid"] = torch.from_numpy(objects.boxes_valid[frame_indices])

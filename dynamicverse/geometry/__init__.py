@@ -12,6 +12,7 @@ from typing import Any
 
 _LAZY = {
     "depth_to_pointmap": "dynamicverse.geometry.camera",
+    "depth_to_pointmap_fast": "dynamicverse.geometry.camera",
     "pixel_grid": "dynamicverse.geometry.camera",
     "pointmap_to_depth": "dynamicverse.geometry.camera",
     "project": "dynamicverse.geometry.camera",
@@ -51,6 +52,7 @@ _LAZY = {
 
 __all__ = [
     "depth_to_pointmap",
+    "depth_to_pointmap_fast",
     "invert_rigid",
     "pixel_grid",
     "pointmap_to_depth",

@@ -8,7 +8,12 @@ depth 0 marks an invalid pixel.
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
+
+from dynamicverse.errors import GeometryError
 
 from dynamicverse.geometry.checks import check_shape
 from dynamicverse.geometry.transforms import invert_rigid, transform_points
@@ -104,6 +109,92 @@ def depth_to_pointmap(
     valid = torch.isfinite(flat) & (flat > 0)
     points = torch.where(valid.unsqueeze(-1), points, torch.full_like(points, float("nan")))
     return points.reshape(*depth.shape[:-2], H, W, 3)
+
+
+def depth_to_pointmap_fast(
+    depth: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor | None = None
+) -> torch.Tensor:
+    """:func:`depth_to_pointmap` for loaders: the same points, computed in ``depth``'s dtype
+    in a few passes over memory (no autograd through it).
+
+    The ray through pixel ``(u, v)`` is affine in ``u`` and ``v``: with the unprojection of
+    :func:`unproject` (``y = (v - cy) / fy``, ``x = (u - cx - s y) / fx``, ``z = 1``) and
+    ``cam2world = [R | t]``, the world point of z-depth ``d`` is
+
+    ``X = d (u a + v b + c) + t``, with ``a = R e``, ``b = R f``, ``c = R g`` and
+    ``e = (1/fx, 0, 0)``, ``f = (-s/(fx fy), 1/fy, 0)``, ``g = (s cy/(fx fy) - cx/fx, -cy/fy, 1)``.
+
+    So the world ray grid ``R K^-1 [u, v, 1]`` of a frame is one broadcast sum of a row
+    ``u a`` (W values per axis) and a column ``v b + c`` (H values), formed per frame from
+    ``K`` and ``R`` (computed in float64, then cast), with no per-pixel matrix product and no
+    grid to cache. Each frame is computed in a planar (3, H, W) buffer reused across frames
+    (``d (u a + v b + c) + t`` with ``d`` NaN where invalid, so NaN reaches all three
+    coordinates), then written interleaved into the output once.
+
+    Args:
+        depth: (..., H, W) floating z-depth in metres; 0 (or non-finite) = invalid.
+        K: (..., 3, 3) intrinsics in pixels; batch dims broadcast against ``depth``'s.
+        cam2world: optional (..., 4, 4) camera-to-world transforms (column vectors, OpenCV
+            camera); without it the points are in the camera frame.
+
+    Returns:
+        (..., H, W, 3) points in metres in ``depth``'s dtype and device, NaN where the depth
+        is invalid. Equal to :func:`depth_to_pointmap` up to rounding in that dtype.
+
+    >>> K = torch.tensor([[2.0, 0, 0], [0, 2.0, 0], [0, 0, 1]])
+    >>> depth_to_pointmap_fast(torch.tensor([[2.0, 0.0, 4.0]]), K).tolist()
+    [[[0.0, 0.0, 2.0], [nan, nan, nan], [4.0, 0.0, 4.0]]]
+    """
+    check_shape(depth, ["...", "H", "W"], "depth")
+    check_shape(K, ["...", 3, 3], "K")
+    if cam2world is not None:
+        check_shape(cam2world, ["...", 4, 4], "cam2world")
+    if not depth.is_floating_point():
+        raise GeometryError(f"expected a floating depth map, got dtype {depth.dtype}", field="depth")
+    H, W = depth.shape[-2:]
+    shapes = [depth.shape[:-2], K.shape[:-2]] + ([cam2world.shape[:-2]] if cam2world is not None else [])
+    batch = torch.broadcast_shapes(*shapes)
+    n = math.prod(batch)
+    out = torch.empty(*batch, H, W, 3, dtype=depth.dtype, device=depth.device)
+    if n == 0 or H * W == 0:
+        return out
+    flat_depth = depth.expand(*batch, H, W).reshape(n, H, W)
+    K64 = K.to(torch.float64).expand(*batch, 3, 3).reshape(n, 3, 3)
+    fx, fy, s, cx, cy = K64[:, 0, 0], K64[:, 1, 1], K64[:, 0, 1], K64[:, 0, 2], K64[:, 1, 2]
+    zero, one = torch.zeros_like(fx), torch.ones_like(fx)
+    e = torch.stack([1 / fx, zero, zero], dim=-1)
+    f = torch.stack([-s / (fx * fy), 1 / fy, zero], dim=-1)
+    g = torch.stack([s * cy / (fx * fy) - cx / fx, -cy / fy, one], dim=-1)
+    rays = torch.stack([e, f, g], dim=-1)  # (n, 3, 3): columns e, f, g
+    t = None
+    if cam2world is not None:
+        C64 = cam2world.to(torch.float64).expand(*batch, 4, 4).reshape(n, 4, 4)
+        rays = C64[:, :3, :3] @ rays
+        t = C64[:, :3, 3].to(depth.dtype)
+    rays = rays.to(depth.dtype)
+    u = torch.arange(W, dtype=depth.dtype, device=depth.device)
+    v = torch.arange(H, dtype=depth.dtype, device=depth.device)
+    rows = rays[:, :, 0, None] * u  # (n, 3, W): u a
+    cols = rays[:, :, 1, None] * v + rays[:, :, 2, None]  # (n, 3, H): v b + c
+    flat_out = out.reshape(n, H, W, 3)
+    planar = torch.empty(3, H, W, dtype=depth.dtype, device=depth.device)
+    # Invalid depth (<= 0, NaN, -inf) becomes NaN in one thresholding pass; +inf passes it,
+    # so a depth holding +inf (or NaN, which hides it from max) takes the masked path.
+    top = flat_depth.max()
+    masked = not bool(torch.isfinite(top))
+    for i in range(n):
+        frame = flat_depth[i]
+        if masked:
+            d = torch.where(torch.isfinite(frame) & (frame > 0), frame, torch.full_like(frame, math.nan))
+        else:
+            d = F.threshold(frame, 0.0, math.nan)
+        torch.add(rows[i, :, None, :], cols[i, :, :, None], out=planar)
+        if t is None:
+            planar.mul_(d)
+        else:
+            torch.addcmul(t[i, :, None, None], planar, d, out=planar)
+        flat_out[i].copy_(planar.permute(1, 2, 0))
+    return out
 
 
 def pointmap_to_depth(points: torch.Tensor, cam2world: torch.Tensor | None = None) -> torch.Tensor:
