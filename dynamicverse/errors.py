@@ -80,11 +80,15 @@ class ShardError(DynamicVerseError):
 
 
 class CatalogError(DynamicVerseError):
-    """The catalog (``manifest.json``, ``scenes.parquet``, ``frames.parquet``) is missing or inconsistent."""
+    """The catalog (a snapshot, ``manifest.json``, a catalog part) is missing or inconsistent."""
 
 
 class DatasetExistsError(DynamicVerseError):
     """The output directory is not empty and neither overwrite nor append was asked for."""
+
+
+class DatasetLockedError(DynamicVerseError):
+    """Another writer holds the dataset's lock (the message names it: pid, host, operation, since)."""
 
 
 class GeometryError(DynamicVerseError, ValueError):

@@ -7,17 +7,16 @@ are :mod:`dynamicverse.io.review`. This module is what a person runs:
   text to check and a preview image), ``previews/<item>.jpg`` and an empty ``decisions.csv``.
 - :func:`apply_decisions` reads a filled-in ``decisions.csv`` (``item, decision, text,
   reviewer``; decision ``accept``, ``edit`` (captions only, ``text`` holds the new caption) or
-  ``reject``) and records the decisions in ``review.parquet`` beside the catalog
-  (:func:`~dynamicverse.io.review.review_schema`), listing its sha256 in
-  ``manifest.json["catalog"]``. ``scenes.parquet``, ``frames.parquet`` and the shards are
-  never changed.
+  ``reject``) and commits them as the dataset's next version: a review part
+  ``_catalog/review-<version>.parquet`` (:func:`~dynamicverse.io.review.review_schema`) that
+  the snapshot lists with its sha256 (:mod:`dynamicverse.io.snapshot`). The scenes, frames
+  and shards are never changed.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -25,11 +24,12 @@ from datetime import datetime, timezone
 
 from dynamicverse.errors import CatalogError, DatasetExistsError, SchemaError
 from dynamicverse.io import fs, layout
+from dynamicverse.io import snapshot as snapshots
 from dynamicverse.io.atomic import write_bytes_atomic, write_parquet_atomic
+from dynamicverse.io.tarshard import sha256_of
 from dynamicverse.io.review import (
     DECISIONS,
     OBJECT_MASK,
-    REVIEW_FILE,
     Decision,
     ItemRef,
     Review,
@@ -92,28 +92,23 @@ def apply_decisions(path: str | os.PathLike, decisions_csv: str | os.PathLike, *
     root = os.fspath(path)
     if fs.is_url(root):
         raise CatalogError("decisions can only be applied to a local dataset directory", file=root)
-    dataset = open_dataset(root, review=False)
-    stamp = (now or datetime.now(timezone.utc)).astimezone(timezone.utc).isoformat(timespec="seconds")
-    decisions, skipped = read_decisions(decisions_csv, dataset, reviewer=reviewer, time=stamp)
-    review = (read_review(dataset) or Review()).merged(decisions)
-    review_path = os.path.join(root, REVIEW_FILE)
-    write_parquet_atomic(review.table(), review_path)
-    _list_in_manifest(root, review_path)
+    with snapshots.DatasetLock(root, "review apply"):
+        dataset = open_dataset(root, review=False)
+        stamp = (now or datetime.now(timezone.utc)).astimezone(timezone.utc).isoformat(timespec="seconds")
+        decisions, skipped = read_decisions(decisions_csv, dataset, reviewer=reviewer, time=stamp)
+        review = (read_review(dataset) or Review()).merged(decisions)
+
+        def with_review(snapshot: dict, version: int) -> dict:
+            name = layout.review_part_name(version)
+            write_parquet_atomic(review.table(), os.path.join(root, name))
+            snapshot["catalog"]["review"] = {"name": name, "sha256": sha256_of(os.path.join(root, name))}
+            return snapshot
+
+        committed = snapshots.commit_change(root, "review apply", with_review)
     counts: dict[str, int] = {}
     for d in decisions:
         counts[d.decision] = counts.get(d.decision, 0) + 1
-    return ApplyReport(review_path, len(decisions), counts, skipped, len(review))
-
-
-def _list_in_manifest(root: str, review_path: str) -> None:
-    """Record ``review.parquet``'s sha256 under ``catalog`` in ``manifest.json`` (written atomically, as the writer does)."""
-    from dynamicverse.io.tarshard import sha256_of
-
-    manifest_path = os.path.join(root, layout.MANIFEST)
-    with open(manifest_path, encoding="utf-8") as f:
-        manifest = json.load(f)
-    manifest.setdefault("catalog", {})[REVIEW_FILE] = sha256_of(review_path)
-    write_bytes_atomic(manifest_path, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
+    return ApplyReport(os.path.join(root, committed["catalog"]["review"]["name"]), len(decisions), counts, skipped, len(review))
 
 
 def read_decisions(csv_path: str | os.PathLike, dataset, *, reviewer: str | None, time: str) -> tuple[list[Decision], int]:

@@ -9,10 +9,22 @@ SMALL = {"num_frames": 6, "height": 48, "width": 64}
 
 
 def dataset_files(out) -> dict[str, bytes]:
-    """The bytes of a dataset's files (shards, catalog, manifest), by name."""
-    names = [n for n in os.listdir(out) if n.startswith("shard-") or n in ("manifest.json", "scenes.parquet", "frames.parquet")]
-    assert "manifest.json" in names, f"no dataset in {out}"
-    return {name: open(os.path.join(out, name), "rb").read() for name in sorted(names)}
+    """A dataset's content, whatever commits made it: the newest version's shards in order
+    (their bytes), its frames catalog (with each shard named by its position), its scenes
+    catalog and the manifest's format fields, as bytes by role."""
+    from dynamicverse import open_dataset
+
+    assert os.path.exists(os.path.join(out, "manifest.json")), f"no dataset in {out}"
+    ds = open_dataset(out, review=False)
+    shards = [shard["name"] for shard in ds.manifest["shards"]]
+    content = {f"shard {i}": open(os.path.join(out, name), "rb").read() for i, name in enumerate(shards)}
+    frames = ds.frames.to_pylist()
+    for row in frames:
+        row["shard"] = shards.index(row["shard"])
+    content["frames"] = repr(frames).encode()
+    content["scenes"] = repr(ds.scenes.to_pylist()).encode()
+    content["format"] = repr({k: ds.manifest[k] for k in ("schema_version", "rgb_format", "depth_encoding", "num_scenes", "num_frames")}).encode()
+    return content
 
 
 #: The stages of the default graph, in order.

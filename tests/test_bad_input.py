@@ -33,11 +33,22 @@ def _member(ds_dir, scene, frame, field):
     return ds_dir / table["shard"], table[f"{field}_offset"], table[f"{field}_size"]
 
 
-def _rewrite_catalog(ds_dir, table, name="frames.parquet"):
-    pq.write_table(table, ds_dir / name)
-    manifest = json.loads((ds_dir / "manifest.json").read_text())
-    manifest["catalog"][name] = hashlib.sha256((ds_dir / name).read_bytes()).hexdigest()
-    (ds_dir / "manifest.json").write_text(json.dumps(manifest))
+def _edit_snapshot(ds_dir, change) -> None:
+    """Rewrite the newest committed snapshot (and manifest.json, its copy) with ``change(snapshot)``."""
+    newest = sorted((ds_dir / "_versions").glob("*.json"))[-1]
+    snapshot = json.loads(newest.read_text())
+    change(snapshot)
+    for path in (newest, ds_dir / "manifest.json"):
+        path.write_text(json.dumps(snapshot))
+
+
+def _rewrite_frames(ds_dir, table):
+    """Replace the (single) frames part with ``table``, listing its new sha256, as an attacker would."""
+    (part,) = json.loads((ds_dir / "manifest.json").read_text())["catalog"]["frames"]
+    with pa.OSFile(str(ds_dir / part["name"]), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table)
+    digest = hashlib.sha256((ds_dir / part["name"]).read_bytes()).hexdigest()
+    _edit_snapshot(ds_dir, lambda snapshot: snapshot["catalog"]["frames"][0].update(sha256=digest))
 
 
 def test_corrupt_member_names_file_scene_frame_and_field(ds_dir):
@@ -75,25 +86,32 @@ def test_missing_shard_file(ds_dir):
     assert "shard listed in the manifest is missing" in str(validate_dataset(str(ds_dir)).problems[0])
 
 
-@pytest.mark.parametrize("name", ["frames.parquet", "scenes.parquet", "manifest.json"])
-def test_missing_catalog_file(ds_dir, name):
+@pytest.mark.parametrize("name", ["_catalog/frames-000000.arrow", "_catalog/scenes-000001.parquet"])
+def test_missing_catalog_part(ds_dir, name):
     (ds_dir / name).unlink()
-    with pytest.raises(CatalogError) as info:
+    with pytest.raises(CatalogError, match="catalog part is missing") as info:
         open_dataset(ds_dir)
     assert info.value.file.endswith(name)
 
 
-def test_catalog_checksum_mismatch(ds_dir):
-    table = pq.read_table(ds_dir / "scenes.parquet")
-    pq.write_table(table.slice(0, 1), ds_dir / "scenes.parquet")
-    with pytest.raises(CatalogError, match="sha256 does not match"):
+def test_no_committed_snapshot(ds_dir):
+    for path in [ds_dir / "manifest.json", *(ds_dir / "_versions").glob("*.json")]:
+        path.unlink()
+    with pytest.raises(CatalogError, match="no committed version") as info:
         open_dataset(ds_dir)
+    assert info.value.file.endswith("manifest.json")
+
+
+def test_catalog_checksum_mismatch(ds_dir):
+    part = ds_dir / "_catalog" / "scenes-000001.parquet"
+    pq.write_table(pq.read_table(part).slice(0, 1), part)
+    with pytest.raises(CatalogError, match="sha256 does not match") as info:
+        open_dataset(ds_dir)
+    assert info.value.file.endswith("scenes-000001.parquet")
 
 
 def test_newer_schema_version_is_refused(ds_dir):
-    manifest = json.loads((ds_dir / "manifest.json").read_text())
-    manifest["schema_version"] = "2.0.0"
-    (ds_dir / "manifest.json").write_text(json.dumps(manifest))
+    _edit_snapshot(ds_dir, lambda snapshot: snapshot.update(schema_version="2.0.0"))
     with pytest.raises(SchemaVersionError, match="schema version 2.0.0") as info:
         open_dataset(ds_dir)
     assert info.value.field == "schema_version" and info.value.file.endswith("manifest.json")
@@ -112,7 +130,7 @@ def test_member_of_the_wrong_shape(ds_dir):
     frames = ds.frames.to_pylist()
     beta = frames[ds.frame_rows("beta")[0]]
     frames[0]["instance_mask_offset"], frames[0]["instance_mask_size"] = beta["instance_mask_offset"], beta["instance_mask_size"]
-    _rewrite_catalog(ds_dir, pa.Table.from_pylist(frames, schema=ds.frames.schema))
+    _rewrite_frames(ds_dir, pa.Table.from_pylist(frames, schema=ds.frames.schema))
     with pytest.raises(ShardError, match=r"expected an image of size \(H, W\) = \(12, 16\), got \(24, 32\)") as info:
         ClipDataset(ds_dir, 2, modalities=["instance_mask"])[0]
     assert (info.value.scene, info.value.frame, info.value.field) == ("alpha", 0, "instance_mask")

@@ -58,10 +58,11 @@ def test_sigkill_then_resume_equals_an_uninterrupted_build(tmp_path):
     assert reference.scenes == resumed.scenes == 12
     assert not [n for n in os.listdir(out / ".dynamicverse" / "parts") if n.startswith(".")]  # the killed runs' leftovers are gone
 
-    # Killed while assembling a new dataset over the old one: readers see the old one or none.
+    # Killed while assembling a new dataset over the old one (writing its first shard): readers
+    # see the old one, whole, until the new one is committed.
     (tmp_path / "png.toml").write_text('[write]\nrgb_format = "png"\n')
-    kill_when(start_build(tmp_path, out, "--config", str(tmp_path / "png.toml")), (out / ".dynamicverse" / "assembly").is_dir)
-    if (out / "manifest.json").exists():
-        assert dataset_files(out) == dataset_files(tmp_path / "reference")
+    kill_when(start_build(tmp_path, out, "--config", str(tmp_path / "png.toml")),
+              lambda: any(n.startswith(".shard-") for n in os.listdir(out)))
+    assert dataset_files(out) == dataset_files(tmp_path / "reference") and validate_dataset(str(out)).ok
     build("synthetic", tmp_path, out, builder_options=OPTIONS, resume=True, progress=False)
     assert dataset_files(out) == dataset_files(tmp_path / "reference")

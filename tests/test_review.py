@@ -17,7 +17,7 @@ import torch
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.errors import CatalogError, DatasetExistsError, SchemaError
 from dynamicverse.io.validate import validate_dataset
-from dynamicverse.io.review import REVIEW_FILE, Decision, ItemRef, Review
+from dynamicverse.io.review import Decision, ItemRef, Review
 from dynamicverse.review import apply_decisions, export_queue
 from dynamicverse.schemas import Captions, Frame, Provenance, Scene, SceneInfo, SceneObject
 from dynamicverse.viz import object_strip
@@ -89,8 +89,23 @@ def _read_csv(path) -> list[dict]:
 
 
 def _stored_files(root) -> dict[str, str]:
-    names = [n for n in os.listdir(root) if n.startswith("shard-") or n in ("scenes.parquet", "frames.parquet")]
+    names = [n for n in os.listdir(root) if n.startswith("shard-")] + [f"_catalog/{n}" for n in os.listdir(root / "_catalog") if not n.startswith("review-")]
     return {n: hashlib.sha256((root / n).read_bytes()).hexdigest() for n in names}
+
+
+def _review_file(root):
+    """The review part the newest snapshot lists."""
+    return root / json.loads((root / "manifest.json").read_text())["catalog"]["review"]["name"]
+
+
+def _edit_snapshot(root, change) -> None:
+    """Rewrite the newest committed snapshot (and its copy, manifest.json) with ``change(snapshot)``,
+    as someone editing the dataset by hand would."""
+    newest = sorted((root / "_versions").glob("*.json"))[-1]
+    snapshot = json.loads(newest.read_text())
+    change(snapshot)
+    for path in (newest, root / "manifest.json"):
+        path.write_text(json.dumps(snapshot))
 
 
 DECISIONS = """park/caption.scene,edit,A dog chases a red ball across the grass,alice
@@ -173,7 +188,7 @@ def test_apply_serves_the_reviewed_dataset_and_deleting_the_review_restores_it(d
     assert ds.filter(category="ball").scene_ids == [] and ds.filter(category="dog").scene_ids == ["park"]
     assert ds.filter(source="toy").scene_info("park") == info
 
-    table = pq.read_table(dataset / REVIEW_FILE).to_pylist()
+    table = pq.read_table(_review_file(dataset)).to_pylist()
     assert [r["item"] for r in table] == sorted(["park/caption.scene", "park/caption.camera", "park/caption.summary",
                                                  "park/object.1.caption", "park/object.3.mask", "room/object.2.mask"])
     edit = next(r for r in table if r["item"] == "park/caption.scene")
@@ -185,7 +200,7 @@ def test_apply_serves_the_reviewed_dataset_and_deleting_the_review_restores_it(d
     assert (mask["kind"], mask["object_id"], mask["original"], mask["new"], mask["reviewer"], mask["origin"]) == (
         "object_mask", 3, None, None, "carol", "decisions.csv:6")
     manifest = json.loads((dataset / "manifest.json").read_text())
-    assert manifest["catalog"][REVIEW_FILE] == hashlib.sha256((dataset / REVIEW_FILE).read_bytes()).hexdigest()
+    assert manifest["catalog"]["review"]["sha256"] == hashlib.sha256(_review_file(dataset).read_bytes()).hexdigest()
     assert _stored_files(dataset) == stored  # shards and catalog tables untouched
     report = validate_dataset(str(dataset))
     assert report.ok, [str(p) for p in report.problems]
@@ -197,7 +212,7 @@ def test_apply_serves_the_reviewed_dataset_and_deleting_the_review_restores_it(d
     assert decided["park/caption.scene"] == ("edit", "A dog chases a red ball across the grass", PARK_CAPTIONS.scene)
     assert decided["park/object.3.mask"] == ("reject", "", "") and decided["park/object.3.caption"] == ("", "", "a red ball")
 
-    os.remove(dataset / REVIEW_FILE)
+    os.remove(_review_file(dataset))
     restored = open_dataset(dataset)
     assert restored.review is None and restored.scene_info("park") == original.scene_info("park")
     assert (restored.scene("park")[2].instance_mask == 3).any()
@@ -229,7 +244,7 @@ def test_a_later_decision_replaces_an_earlier_one(dataset, tmp_path):
     assert (report.decisions, report.items) == (1, 6)
     info = open_dataset(dataset).scene_info("park")
     assert info.captions.summary == PARK_CAPTIONS.summary and info.captions.scene.startswith("A dog chases a red ball")
-    rows = {r["item"]: r for r in pq.read_table(dataset / REVIEW_FILE).to_pylist()}
+    rows = {r["item"]: r for r in pq.read_table(_review_file(dataset)).to_pylist()}
     assert (rows["park/caption.summary"]["decision"], rows["park/caption.summary"]["reviewer"]) == ("accept", "dave")
     assert rows["park/caption.summary"]["time"] == "2025-06-02T08:30:00+00:00" and rows["park/caption.summary"]["origin"] == "second.csv:2"
     assert rows["park/caption.scene"]["time"] == "2025-06-01T12:00:00+00:00"
@@ -257,7 +272,8 @@ def test_bad_rows_name_the_file_line_and_field_and_apply_nothing(dataset, tmp_pa
     with pytest.raises(SchemaError, match=f"line {line}: .*{message}") as caught:
         apply_decisions(dataset, path, now=WHEN)
     assert caught.value.file == str(path) and caught.value.field == field
-    assert not (dataset / REVIEW_FILE).exists()
+    assert "review" not in json.loads((dataset / "manifest.json").read_text())["catalog"]
+    assert not list((dataset / "_catalog").glob("review-*"))
 
 
 def test_a_header_without_a_decision_column_is_refused(dataset, tmp_path):
@@ -270,20 +286,17 @@ def test_a_header_without_a_decision_column_is_refused(dataset, tmp_path):
 
 def test_a_changed_review_table_is_refused_and_an_unlisted_one_ignored(dataset, tmp_path):
     apply_decisions(dataset, _write_csv(tmp_path / "decisions.csv", DECISIONS), reviewer="carol", now=WHEN)
-    good = (dataset / REVIEW_FILE).read_bytes()
-    (dataset / REVIEW_FILE).write_bytes(good + b"\0")
+    review_file = _review_file(dataset)
+    good = review_file.read_bytes()
+    review_file.write_bytes(good + b"\0")
     with pytest.raises(CatalogError, match="sha256 does not match"):
         open_dataset(dataset)
     problems = validate_dataset(str(dataset)).problems
-    assert [p.file for p in problems] == [REVIEW_FILE]
+    assert [p.file for p in problems] == [review_file.name]
 
-    (dataset / REVIEW_FILE).write_bytes(good)
-    manifest_path = dataset / "manifest.json"
-    manifest = json.loads(manifest_path.read_text())
-    del manifest["catalog"][REVIEW_FILE]  # as a writer that rewrote the catalog leaves it
-    manifest_path.write_text(json.dumps(manifest))
-    with pytest.warns(UserWarning, match="not listed in manifest.json"):
-        ds = open_dataset(dataset)
+    review_file.write_bytes(good)
+    _edit_snapshot(dataset, lambda snapshot: snapshot["catalog"].pop("review"))  # the file stays, unlisted
+    ds = open_dataset(dataset)
     assert ds.review is None and ds.scene_info("park").captions == PARK_CAPTIONS
 
 
@@ -296,11 +309,10 @@ def test_a_changed_review_table_is_refused_and_an_unlisted_one_ignored(dataset, 
     ],
 )
 def test_a_review_that_does_not_fit_the_catalog_is_refused(dataset, decision, message):
-    path = dataset / REVIEW_FILE
+    path = dataset / "_catalog" / "review-by-hand.parquet"
     pq.write_table(Review([decision]).table(), path)
-    manifest = json.loads((dataset / "manifest.json").read_text())
-    manifest["catalog"][REVIEW_FILE] = hashlib.sha256(path.read_bytes()).hexdigest()
-    (dataset / "manifest.json").write_text(json.dumps(manifest))
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    _edit_snapshot(dataset, lambda snapshot: snapshot["catalog"].update(review={"name": "_catalog/review-by-hand.parquet", "sha256": digest}))
     with pytest.raises(CatalogError, match=message) as caught:
         open_dataset(dataset)
     assert caught.value.file == str(path)
@@ -337,4 +349,4 @@ def test_a_review_survives_appending_scenes_and_overwrite_removes_it(tmp_path):
     assert ds.scene_info("synthetic-0000").captions.scene == "a tidy room" and len(ds.scene_ids) == 2
     assert validate_dataset(str(root)).ok
     write_dataset([make_scene(2, 4, 24, 32, num_objects=1)], root, mode="overwrite")
-    assert not (root / "review.parquet").exists()
+    assert not list((root / "_catalog").glob("review-*")) and open_dataset(root).review is None

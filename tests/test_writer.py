@@ -8,6 +8,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from dynamicverse.io.snapshot import dataset_entries
+
 from conftest import toy_scene
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.errors import DatasetExistsError, SchemaError
@@ -36,8 +38,8 @@ def test_round_trip_keeps_ground_truth(dataset_dir, synthetic_scenes):
 def test_same_input_gives_same_bytes(tmp_path, synthetic_scenes):
     for name in ("a", "b"):
         write_dataset(synthetic_scenes[:2], tmp_path / name, rgb_format="png")
-    files = sorted(os.listdir(tmp_path / "a"))
-    assert files == sorted(os.listdir(tmp_path / "b"))
+    files = dataset_entries(tmp_path / "a")
+    assert files == dataset_entries(tmp_path / "b") and "_versions/00000000000000000001.json" in files
     for name in files:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
@@ -83,7 +85,11 @@ def test_refuses_non_empty_directory_unless_told(tmp_path):
     write_dataset([toy_scene("a")], tmp_path / "ds")
     write_dataset([toy_scene("b")], tmp_path / "ds", mode="overwrite")
     assert open_dataset(tmp_path / "ds").scene_ids == ["b"]
-    assert sorted(os.listdir(tmp_path / "ds")) == ["frames.parquet", "manifest.json", "scenes.parquet", "shard-000000.tar"]
+    # the old version's files are gone once the new one is committed; its record stays
+    assert dataset_entries(tmp_path / "ds") == [
+        "_catalog/frames-000001.arrow", "_catalog/scenes-000002.parquet",
+        "_versions/00000000000000000001.json", "_versions/00000000000000000002.json", "manifest.json", "shard-000001.tar",
+    ]
 
 
 def test_append_adds_scenes_and_refuses_duplicates(tmp_path):

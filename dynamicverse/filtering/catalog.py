@@ -11,7 +11,6 @@ Users filter on the result with ``open_dataset(path).filter(min_quality=...)``.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Sequence
 
@@ -92,7 +91,8 @@ def write_quality(path: str | os.PathLike, updates: dict[str, tuple[float | None
     import pyarrow as pa
 
     from dynamicverse.io import fs, layout
-    from dynamicverse.io.atomic import write_bytes_atomic, write_parquet_atomic
+    from dynamicverse.io import snapshot as snapshots
+    from dynamicverse.io.atomic import write_parquet_atomic
     from dynamicverse.io.reader import open_dataset
     from dynamicverse.io.tarshard import sha256_of
     from dynamicverse.schemas import Quality
@@ -101,25 +101,29 @@ def write_quality(path: str | os.PathLike, updates: dict[str, tuple[float | None
     root = os.fspath(path)
     if fs.is_url(root):
         raise CatalogError("quality can only be written into a local dataset directory", file=root)
-    dataset = open_dataset(root, review=False)  # the catalog as stored; a review stays beside it, listed in the manifest
-    unknown = sorted(set(updates) - set(dataset.scene_ids))
-    if unknown:
-        raise CatalogError(f"no scenes {unknown[:5]} in the catalog", file=os.path.join(root, layout.SCENES))
-    rows = []
-    for row in dataset.scenes.to_pylist():
-        if row["scene_id"] in updates:
-            info = scene_info_from_row(row)
-            score, features, sources = updates[row["scene_id"]]
-            info.quality = Quality(score=None if score is None else float(score), features=dict(features))
-            kept = {k: v for k, v in info.provenance.modality_sources.items() if not k.startswith("quality.")}
-            info.provenance.modality_sources = {**kept, **sources}
-            row = scene_info_to_row(info)
-        rows.append(row)
-    scenes_path = os.path.join(root, layout.SCENES)
-    write_parquet_atomic(pa.Table.from_pylist(rows, schema=SCENES_SCHEMA), scenes_path)
-    manifest = dict(dataset.manifest)
-    manifest["catalog"] = {**manifest["catalog"], layout.SCENES: sha256_of(scenes_path)}
-    write_bytes_atomic(os.path.join(root, layout.MANIFEST), (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
+    with snapshots.DatasetLock(root, "filter score"):
+        dataset = open_dataset(root, review=False)  # the catalog as stored; a review stays listed beside it
+        unknown = sorted(set(updates) - set(dataset.scene_ids))
+        if unknown:
+            raise CatalogError(f"no scenes {unknown[:5]} in the catalog", file=os.path.join(root, layout.MANIFEST))
+        rows = []
+        for row in dataset.scenes.to_pylist():
+            if row["scene_id"] in updates:
+                info = scene_info_from_row(row)
+                score, features, sources = updates[row["scene_id"]]
+                info.quality = Quality(score=None if score is None else float(score), features=dict(features))
+                kept = {k: v for k, v in info.provenance.modality_sources.items() if not k.startswith("quality.")}
+                info.provenance.modality_sources = {**kept, **sources}
+                row = scene_info_to_row(info)
+            rows.append(row)
+
+        def with_scenes(snapshot: dict, version: int) -> dict:
+            name = layout.scenes_part_name(version)
+            write_parquet_atomic(pa.Table.from_pylist(rows, schema=SCENES_SCHEMA), os.path.join(root, name))
+            snapshot["catalog"]["scenes"] = [{"name": name, "rows": len(rows), "sha256": sha256_of(os.path.join(root, name))}]
+            return snapshot
+
+        snapshots.commit_change(root, "filter score", with_scenes)
 
 
 def score_dataset(

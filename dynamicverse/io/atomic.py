@@ -43,6 +43,19 @@ def write_parquet_atomic(table, path: str) -> None:
     """Write a pyarrow table as Parquet via a temporary file and an atomic rename."""
     import pyarrow.parquet as pq
 
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = tmp_name(path)
     pq.write_table(table, tmp, compression="zstd")
+    publish(tmp, path)
+
+
+def write_arrow_atomic(table, path: str) -> None:
+    """Write a pyarrow table as an uncompressed Arrow IPC file (memory-mappable: readers slice
+    it without copying) via a temporary file and an atomic rename."""
+    import pyarrow as pa
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = tmp_name(path)
+    with pa.OSFile(tmp, "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table, max_chunksize=65536)
     publish(tmp, path)

@@ -2,20 +2,50 @@
 
 from __future__ import annotations
 
+#: The newest snapshot, copied to the root after each commit (dynamicverse.io.snapshot).
 MANIFEST = "manifest.json"
-SCENES = "scenes.parquet"
-FRAMES = "frames.parquet"
+#: Committed snapshots, one ``<version:020d>.json`` each, and the writers' lock file.
+VERSIONS = "_versions"
+LOCK = ".lock"
+#: Immutable catalog parts: ``frames-<shard:06d>.arrow`` per shard, ``scenes-<version:06d>.parquet``
+#: per commit that adds or changes scenes, ``review-<version:06d>.parquet``.
+CATALOG = "_catalog"
 FAILURES = "failures.parquet"
 #: Where package 0.1.0 wrote ``write_dataset``'s failures (read, never written: dynamicverse.io.records).
 LEGACY_FAILURES = "failures.json"
 EXCLUSIONS = "excluded.parquet"
-REVIEW = "review.parquet"
+#: The catalog files of a release-0.1 dataset (schema 1.0), read as parts of its version 0.
+LEGACY_SCENES = "scenes.parquet"
+LEGACY_FRAMES = "frames.parquet"
+LEGACY_REVIEW = "review.parquet"
+#: Files at the root that belong to the dataset format (besides shards and the two folders).
+ROOT_FILES = (MANIFEST, FAILURES, LEGACY_FAILURES, EXCLUSIONS, LEGACY_SCENES, LEGACY_FRAMES, LEGACY_REVIEW)
 FORMAT_NAME = "dynamicverse"
 
 
 def shard_name(index: int) -> str:
     """``shard-000042.tar``."""
     return f"shard-{index:06d}.tar"
+
+
+def shard_index(name: str) -> int:
+    """The number in a shard's name (``shard-000042.tar`` -> 42)."""
+    return int(name[len("shard-"):-len(".tar")])
+
+
+def frames_part_name(shard: str) -> str:
+    """The frames catalog of shard ``shard-000042.tar``: ``_catalog/frames-000042.arrow``."""
+    return f"{CATALOG}/frames-{shard_index(shard):06d}.arrow"
+
+
+def scenes_part_name(version: int) -> str:
+    """Scenes added (or rewritten) by commit ``version``: ``_catalog/scenes-000003.parquet``."""
+    return f"{CATALOG}/scenes-{version:06d}.parquet"
+
+
+def review_part_name(version: int) -> str:
+    """The review committed as ``version``: ``_catalog/review-000004.parquet``."""
+    return f"{CATALOG}/review-{version:06d}.parquet"
 
 
 def sample_key(scene_id: str, frame_index: int) -> str:

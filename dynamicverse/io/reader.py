@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import json
 import os
 from collections.abc import Mapping, Sequence
 
@@ -17,6 +16,7 @@ import numpy as np
 
 from dynamicverse.errors import CatalogError, DynamicVerseError, SchemaError, ShardError
 from dynamicverse.io import codecs, fs, layout
+from dynamicverse.io import snapshot as snapshots
 from dynamicverse.io.review import hide_objects, read_review
 from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, Frame, SceneInfo, check_readable
 
@@ -29,57 +29,71 @@ JOIN_GAP_BYTES = 64 * 1024
 MAX_READ_BYTES = 16 * 1024 * 1024
 
 
-def open_dataset(path_or_url: str | os.PathLike, *, review: bool = True) -> "Dataset":
-    """Open the dataset at a directory or http(s) URL.
+def open_dataset(path_or_url: str | os.PathLike, *, review: bool = True, version: int | None = None) -> "Dataset":
+    """Open the dataset at a directory or http(s) URL, at its newest committed version or at ``version``.
 
-    Reads ``manifest.json`` (refusing a newer schema major version), then both catalog
-    tables, checking their sha256 against the manifest, then the active human review
-    (``review.parquet``, see :mod:`dynamicverse.io.review`), if any.
+    Reads the version's snapshot (:mod:`dynamicverse.io.snapshot`; refusing a newer schema
+    major or catalog format), then its catalog parts, checking each one's sha256 against the
+    snapshot, then the active human review (see :mod:`dynamicverse.io.review`), if any. A
+    dataset written by release 0.1 (``manifest.json``, ``frames.parquet``, ``scenes.parquet``)
+    opens as version 0.
 
     Args:
         path_or_url: dataset directory or URL.
         review: serve the reviewed dataset (edited captions, rejected captions as ``None``,
             rejected objects dropped and their pixels 0); ``False`` serves the catalog as
             stored, ignoring the review (what copying a scene's stored members needs).
+        version: a committed version to open (:func:`~dynamicverse.io.snapshot.list_versions`);
+            ``None``: the newest.
 
     Raises:
-        CatalogError: the manifest or a catalog table is missing, unreadable or does not
-            match; or the review table does not match its sha256, is unreadable or names
-            items the catalog lacks.
+        CatalogError: no committed snapshot, an unknown version, or a catalog part that is
+            missing, unreadable or does not match its sha256; or the review table does not
+            match its sha256, is unreadable or names items the catalog lacks.
         SchemaVersionError: the dataset was written with a newer schema major version.
     """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    from dynamicverse.schemas.arrow import FRAMES_SCHEMA, SCENES_SCHEMA
 
     root = os.fspath(path_or_url)
-    manifest_path = fs.join(root, layout.MANIFEST)
-    try:
-        manifest = json.loads(fs.read_bytes(manifest_path))
-    except FileNotFoundError:
-        raise CatalogError("no manifest.json: not a dynamicverse dataset, or its writing did not finish", file=manifest_path) from None
-    except json.JSONDecodeError as err:
-        raise CatalogError(f"manifest is not valid JSON: {err}", file=manifest_path) from None
-    if not isinstance(manifest, dict) or manifest.get("format") != layout.FORMAT_NAME:
-        raise CatalogError(f"expected format {layout.FORMAT_NAME!r} in the manifest", file=manifest_path, field="format")
-    check_readable(manifest.get("schema_version", "?"), file=manifest_path)
-    tables = {}
-    for name in (layout.SCENES, layout.FRAMES):
-        path = fs.join(root, name)
-        try:
-            data = fs.read_bytes(path)
-        except FileNotFoundError:
-            raise CatalogError("catalog table is missing", file=path) from None
-        expected = manifest.get("catalog", {}).get(name)
-        if expected != hashlib.sha256(data).hexdigest():
-            raise CatalogError(f"sha256 does not match the manifest (expected {expected})", file=path)
-        try:
-            tables[name] = pq.read_table(pa.BufferReader(data))
-        except pa.ArrowException as err:
-            raise CatalogError(f"not a readable Parquet file: {err}", file=path) from None
-    dataset = Dataset(root, manifest, tables[layout.SCENES], tables[layout.FRAMES])
+    manifest = snapshots.read_snapshot(root, version)
+    check_readable(manifest.get("schema_version", "?"), file=fs.join(root, layout.MANIFEST))
+    catalog = manifest["catalog"]
+    scenes = _concat([_read_part(root, part) for part in catalog["scenes"]], SCENES_SCHEMA)
+    frames = _concat([_read_part(root, part) for part in catalog["frames"]], FRAMES_SCHEMA)
+    dataset = Dataset(root, manifest, scenes, frames)
     if review:
         dataset.review = read_review(dataset)
     return dataset
+
+
+def _read_part(root: str, part: dict):
+    """One catalog part (Parquet, or an Arrow IPC file) as a pyarrow Table, its sha256 checked."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = fs.join(root, part["name"])
+    try:
+        data = fs.read_bytes(path)
+    except FileNotFoundError:
+        raise CatalogError("catalog part is missing", file=path) from None
+    if part.get("sha256") != hashlib.sha256(data).hexdigest():
+        raise CatalogError(f"sha256 does not match the manifest (expected {part.get('sha256')})", file=path)
+    try:
+        if part["name"].endswith(".arrow"):
+            return pa.ipc.open_file(pa.BufferReader(data)).read_all()
+        return pq.read_table(pa.BufferReader(data))
+    except pa.ArrowException as err:
+        raise CatalogError(f"not a readable {'Arrow IPC' if part['name'].endswith('.arrow') else 'Parquet'} file: {err}", file=path) from None
+
+
+def _concat(parts: list, schema):
+    """Catalog parts as one table of ``schema`` (an empty one when there is none)."""
+    import pyarrow as pa
+
+    parts = [part if part.schema.equals(schema) else part.cast(schema) for part in parts]
+    if not parts:
+        return schema.empty_table()
+    return pa.concat_tables(parts) if len(parts) > 1 else parts[0]
 
 
 def as_dataset(source: "str | os.PathLike | Dataset", *, review: bool) -> "Dataset":
@@ -100,9 +114,10 @@ class Dataset:
 
     Attributes:
         root: the directory or URL.
-        manifest: the parsed ``manifest.json``.
+        manifest: the snapshot of the version opened (the committed record that
+            ``manifest.json`` copies): versions, shards, catalog parts with their sha256.
         scenes: ``scenes.parquet`` as a pyarrow Table (one row per scene), as stored.
-        frames: ``frames.parquet`` as a pyarrow Table (one row per frame of those scenes).
+        frames: the frames catalog (every frames part, in shard order) as a pyarrow Table (one row per frame of those scenes).
         review: the active :class:`~dynamicverse.io.review.Review`, or ``None``. With one,
             :meth:`scene_info`, :meth:`scene`, :meth:`filter`, :meth:`read_frames` and the
             loaders serve the reviewed dataset (:attr:`served_scenes`); ``scenes`` and
@@ -216,7 +231,7 @@ class Dataset:
         try:
             info = scene_info_from_row(self.scenes.slice(row, 1).to_pylist()[0])
         except SchemaError as err:
-            raise err.with_context(file=fs.join(self.root, layout.SCENES), scene=scene_id)
+            raise err.with_context(file=fs.join(self.root, layout.MANIFEST), scene=scene_id)
         return info if self.review is None else self.review.apply(info)
 
     def scene(self, scene_id: str) -> "SceneHandle":
@@ -390,7 +405,7 @@ class SceneHandle(Sequence):
             try:
                 frames.append(Frame(index=index, timestamp=timestamp[n], rgb=decoded["rgb"][n], K=K[n], cam2world=cam2world[n], **fields))
             except SchemaError as err:
-                raise err.with_context(file=fs.join(self.dataset.root, layout.FRAMES), scene=self.info.id)
+                raise err.with_context(file=fs.join(self.dataset.root, layout.MANIFEST), scene=self.info.id)
         return frames
 
 

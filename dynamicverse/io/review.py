@@ -16,10 +16,10 @@ Captions that were not produced (``None``) are not items; masks are items when t
 the ``instance_mask`` modality.
 
 A reviewer's :class:`Decision` on an item is ``accept``, ``edit`` (captions only, with the new
-text) or ``reject``. The decisions in force are one :class:`Review`, stored as
-``review.parquet`` beside the catalog (:func:`review_schema`), its sha256 listed in
-``manifest.json["catalog"]``; ``scenes.parquet``, ``frames.parquet`` and the shards are never
-changed. (Writing it from a decisions CSV is :mod:`dynamicverse.review`'s workflow.)
+text) or ``reject``. The decisions in force are one :class:`Review`, stored as a catalog
+part ``_catalog/review-<version>.parquet`` (:func:`review_schema`) that the version's snapshot
+lists under ``catalog.review`` with its sha256 (a release-0.1 dataset: ``review.parquet`` at
+the root); the scenes, frames and shards are never changed. (Writing it from a decisions CSV is :mod:`dynamicverse.review`'s workflow.)
 
 Readers (:func:`~dynamicverse.io.reader.open_dataset`, the loaders) serve the reviewed
 dataset (:meth:`Review.apply`): an edited caption reads as its new text, a rejected caption
@@ -29,10 +29,9 @@ in instance masks (:func:`hide_objects`, applied by
 ``provenance.modality_sources`` under :attr:`ItemRef.provenance_key` as
 ``review:<accepted|edited|rejected>[:<previous producer>]``.
 
-The review is *active* when ``manifest.json`` lists ``review.parquet`` and the file is there
-(its sha256 must match; :func:`read_review`). Deleting ``review.parquet`` undoes the review; a
-``review.parquet`` that the manifest does not list (the catalog was rewritten after the review)
-is ignored with a warning.
+The review is *active* when the snapshot lists it and the file is there (its sha256 must
+match; :func:`read_review`). Deleting the file undoes the review; a review file that the
+snapshot does not list is ignored.
 """
 
 from __future__ import annotations
@@ -51,7 +50,6 @@ from dynamicverse.io import fs, layout
 from dynamicverse.schemas import SceneInfo
 
 #: File name of the review table, beside ``scenes.parquet``.
-REVIEW_FILE = layout.REVIEW
 #: Decisions a reviewer can take, and how the served provenance names them.
 DECISIONS = {"accept": "accepted", "edit": "edited", "reject": "rejected"}
 #: Item kinds of the scene-level captions, by ``Captions`` field.
@@ -340,13 +338,10 @@ def read_review(dataset) -> Review | None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    path = fs.join(dataset.root, REVIEW_FILE)
-    expected = dataset.manifest.get("catalog", {}).get(REVIEW_FILE)
-    if expected is None:
-        if not fs.is_url(dataset.root) and os.path.exists(path):
-            warnings.warn(f"{path} is not listed in manifest.json (the catalog was rewritten after the review) and is ignored; "
-                          "apply the decisions again to review this catalog", stacklevel=3)
+    entry = dataset.manifest.get("catalog", {}).get("review")
+    if entry is None:
         return None
+    path, expected = fs.join(dataset.root, entry["name"]), entry["sha256"]
     try:
         data = fs.read_bytes(path)
     except FileNotFoundError:

@@ -17,6 +17,10 @@ from dynamicverse.io import codecs, fs, layout
 from dynamicverse.io.tarshard import sha256_of
 
 
+#: How problems name the catalog parts (a dataset has one per shard and per commit).
+_SCENES, _FRAMES = f"{layout.CATALOG}/scenes", f"{layout.CATALOG}/frames"
+
+
 @dataclass
 class Problem:
     """One thing wrong with a dataset."""
@@ -74,7 +78,7 @@ def validate_dataset(path: str, *, progress: bool = False) -> ValidationReport:
         try:
             infos[row["scene_id"]] = scene_info_from_row(row)
         except DynamicVerseError as err:
-            report.problems.append(_problem_from(err.with_context(scene=row["scene_id"]), layout.SCENES))
+            report.problems.append(_problem_from(err.with_context(scene=row["scene_id"]), _SCENES))
     report.scenes = len(infos)
     _check_frame_rows(ds, infos, report)
     expected = _catalog_members(ds)
@@ -86,7 +90,7 @@ def validate_dataset(path: str, *, progress: bool = False) -> ValidationReport:
     for shard in shards:
         _check_shard(ds, shard, infos, expected, report)
     for (shard, key, fld) in sorted(expected):
-        report.problems.append(Problem(shard, key, fld, "member listed in frames.parquet is missing from the shard"))
+        report.problems.append(Problem(shard, key, fld, "member listed in the frames catalog is missing from the shard"))
     return report
 
 
@@ -95,12 +99,12 @@ def _check_frame_rows(ds, infos: dict, report: ValidationReport) -> None:
         try:
             rows = ds.frame_rows(scene_id)
         except KeyError:
-            report.problems.append(Problem(layout.FRAMES, scene_id, "frame_index", "scene has no frames in frames.parquet"))
+            report.problems.append(Problem(_FRAMES, scene_id, "frame_index", "scene has no frames in the frames catalog"))
             continue
         indices = ds.frames["frame_index"].to_numpy()[rows.start:rows.stop]
         if not np.array_equal(indices, np.arange(info.num_frames)):
             report.problems.append(
-                Problem(layout.FRAMES, scene_id, "frame_index", f"expected frames 0..{info.num_frames - 1}, got {len(indices)} rows")
+                Problem(_FRAMES, scene_id, "frame_index", f"expected frames 0..{info.num_frames - 1}, got {len(indices)} rows")
             )
 
 
@@ -161,7 +165,7 @@ def _check_member(ds, tar, member, shard: str, rgb_format: str, infos: dict, exp
         return 0
     listed = expected.pop((shard, key, fld), None)
     if listed is None:
-        report.problems.append(Problem(shard, key, fld, "member is not listed in frames.parquet"))
+        report.problems.append(Problem(shard, key, fld, "member is not listed in the frames catalog"))
         return 0
     offset, size, row = listed
     if (member.offset_data, member.size) != (offset, size):
@@ -179,7 +183,7 @@ def _check_member(ds, tar, member, shard: str, rgb_format: str, infos: dict, exp
         report.frames += 1
         K, cam2world, _ = ds.camera(row)
         if not (np.array_equal(value["K"], K) and np.array_equal(value["cam2world"], cam2world)):
-            report.problems.append(Problem(shard, key, fld, "camera.json differs from the camera in frames.parquet"))
+            report.problems.append(Problem(shard, key, fld, "camera.json differs from the camera in the frames catalog"))
         return 1
     if info is not None and value.shape[:2] != (info.height, info.width):
         report.problems.append(Problem(shard, key, fld, f"expected size {(info.height, info.width)}, got {value.shape[:2]}"))

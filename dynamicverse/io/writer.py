@@ -1,23 +1,26 @@
-"""Write scenes as size-bounded WebDataset shards plus a Parquet catalog and a manifest.
+"""Write scenes as size-bounded WebDataset shards plus a catalog, committed as one snapshot.
 
 Layout of a dataset directory (docs/format.md)::
 
-    shard-000000.tar ...   one sample per frame, key "<scene>/<frame:06d>"
-    scenes.parquet         one row per scene (schemas.arrow.SCENES_SCHEMA)
-    frames.parquet         one row per frame: camera, shard, offset and size of each member
-    manifest.json          written last: versions, shard list with counts, bytes, sha256
-    failures.parquet       only when scenes failed (on_error="skip"): dynamicverse.io.records
+    shard-000000.tar ...              one sample per frame, key "<scene>/<frame:06d>"
+    _catalog/frames-000000.arrow ...  each shard's frames: camera, offset and size of each member
+    _catalog/scenes-000001.parquet    the scenes a commit added (schemas.arrow.SCENES_SCHEMA)
+    _versions/00000000000000000001.json  the snapshot of each version (the commit record)
+    manifest.json                     a copy of the newest snapshot
+    failures.parquet                  only when scenes failed (on_error="skip"): dynamicverse.io.records
 
-Guarantees: the same scenes give the same bytes; every file appears under its final name
-only when complete (temporary names, then rename); a scene that fails half-way is cut out
-of the shard it was being written to; frames are streamed, so a scene's frames never sit
-in memory together. :meth:`ShardWriter.copy_scene` copies a scene of another dataset with
+Guarantees: every write (create, append, overwrite) is one transaction: it writes new
+immutable files and then commits one snapshot (:mod:`dynamicverse.io.snapshot`), so readers
+see the previous version or the new one, never a part, whatever happens to the writer; an
+append writes only the new scenes' shards and catalog parts; writers of one directory
+exclude each other (:class:`~dynamicverse.io.snapshot.DatasetLock`). The same scenes give
+the same bytes; a scene that fails half-way is cut out of the shard it was being written
+to; frames are streamed, so a scene's frames never sit in memory together. :meth:`ShardWriter.copy_scene` copies a scene of another dataset with
 its members' stored bytes, giving the same bytes as writing that scene from its frames.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import traceback
 import warnings
@@ -26,7 +29,8 @@ from dataclasses import dataclass, field
 
 from dynamicverse.errors import DatasetExistsError, DynamicVerseError, SchemaError
 from dynamicverse.io import codecs, fs, layout
-from dynamicverse.io.atomic import TMP_SUFFIX, publish, tmp_name, write_bytes_atomic, write_parquet_atomic
+from dynamicverse.io import snapshot as snapshots
+from dynamicverse.io.atomic import TMP_SUFFIX, publish, tmp_name, write_arrow_atomic, write_parquet_atomic
 from dynamicverse.io.records import failure_row, read_failures, write_failures
 from dynamicverse.io.tarshard import TarShard, sha256_of
 from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, SCHEMA_VERSION, Frame, Scene
@@ -34,8 +38,6 @@ from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, SCHEMA_VERSION, Frame, S
 #: Default bound on a shard's size in bytes (a shard closes before it would exceed it).
 DEFAULT_MAX_SHARD_BYTES = 256 * 1024 * 1024
 _MODES = ("create", "overwrite", "append")
-#: The files of a dataset other than its shards (what ``mode="overwrite"`` removes).
-_DATASET_FILES = (layout.MANIFEST, layout.SCENES, layout.FRAMES, layout.FAILURES, layout.LEGACY_FAILURES, layout.REVIEW)
 
 
 @dataclass
@@ -74,20 +76,25 @@ class WriteReport:
 
 
 class ShardWriter:
-    """Streams scenes into shards; :meth:`close` writes the catalog and then the manifest.
+    """Streams scenes into shards; :meth:`close` commits them as the dataset's next version.
 
     Args:
         out_dir: dataset directory, created if missing.
-        mode: ``"create"`` refuses a non-empty directory; ``"overwrite"`` removes an existing
-            dataset's files first; ``"append"`` adds scenes to an existing dataset.
+        mode: ``"create"`` refuses a directory holding a dataset or other files;
+            ``"overwrite"`` replaces the dataset (its old files are removed only after the new
+            version is committed); ``"append"`` adds scenes to an existing dataset (or
+            creates one).
         max_shard_bytes: a shard is closed before adding a frame would make it larger
             (a single frame larger than the bound gets a shard of its own).
         rgb_format: ``"jpg"`` (lossy, compact) or ``"png"`` (lossless).
         jpeg_quality: JPEG quality for ``rgb_format="jpg"``.
         progress: show a progress bar per scene.
+        lock_timeout: seconds to wait for another writer of the directory to finish; 0 (the
+            default) refuses at once with a :class:`~dynamicverse.errors.DatasetLockedError`
+            naming that writer.
 
-    Use as a context manager, or call :meth:`close` yourself; nothing is published to
-    readers until the manifest is written.
+    The writer holds the directory's lock from construction to :meth:`close` (or the end of
+    the ``with`` block). Nothing is visible to readers until :meth:`close` commits.
     """
 
     def __init__(
@@ -99,65 +106,74 @@ class ShardWriter:
         rgb_format: str = "jpg",
         jpeg_quality: int = 95,
         progress: bool = False,
+        lock_timeout: float = 0.0,
     ) -> None:
         if mode not in _MODES:
             raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
         if rgb_format not in ("jpg", "png"):
             raise ValueError(f"rgb_format must be 'jpg' or 'png', got {rgb_format!r}")
         self.out_dir = os.fspath(out_dir)
+        self.mode = mode
         self.max_shard_bytes = int(max_shard_bytes)
         self.rgb_format = rgb_format
         self.jpeg_quality = jpeg_quality
         self.progress = progress
         self.report = WriteReport(out_dir=self.out_dir)
+        self._parent: dict | None = None
         self._scene_rows: list[dict] = []
-        self._frame_rows: list[dict] = []
+        self._frame_rows: dict[str, list[dict]] = {}
         self._shards: list[dict] = []
-        self._kept_catalog: dict[str, str] = {}
+        self._frame_parts: list[dict] = []
         self._scene_ids: set[str] = set()
         self._shard: TarShard | None = None
         self._shard_index = 0
         self._pending: list[TarShard] = []
         self._closed = False
-        self._prepare(mode)
+        self._lock = snapshots.DatasetLock(self.out_dir, f"write_dataset(mode={mode!r})", timeout=lock_timeout)
+        self._lock.__enter__()
+        try:
+            self._prepare(mode)
+        except BaseException:
+            self._release()
+            raise
 
     # -- set-up -------------------------------------------------------------------------
 
     def _prepare(self, mode: str) -> None:
-        os.makedirs(self.out_dir, exist_ok=True)
-        entries = [e for e in os.listdir(self.out_dir) if not e.endswith(TMP_SUFFIX)]
-        if mode == "append" and entries:
+        """Read the version this write builds on (none for create), and number the new shards
+        after every shard it references."""
+        committed = snapshots.list_versions(self.out_dir)
+        if mode == "create":
+            entries = [e for e in os.listdir(self.out_dir) if not e.endswith(TMP_SUFFIX) and e != layout.VERSIONS]
+            if committed or entries:
+                raise DatasetExistsError(
+                    f"output directory is not empty ({len(entries) + bool(committed)} entries); pass mode='overwrite' or mode='append'",
+                    file=self.out_dir,
+                )
+            return
+        if not committed:
+            return
+        self._parent = snapshots.read_snapshot(self.out_dir)
+        shards = self._parent["shards"]
+        self._shard_index = 1 + max((layout.shard_index(shard["name"]) for shard in shards), default=-1)
+        if mode == "append":
             self._load_existing()
-        elif mode == "overwrite":
-            self._remove_dataset_files()
-        elif entries and mode == "create":
-            raise DatasetExistsError(
-                f"output directory is not empty ({len(entries)} entries); pass mode='overwrite' or mode='append'",
-                file=self.out_dir,
-            )
-
-    def _remove_dataset_files(self) -> None:
-        for name in os.listdir(self.out_dir):
-            if name.startswith(("shard-", ".shard-")) or name in _DATASET_FILES or name.endswith(TMP_SUFFIX):
-                os.remove(os.path.join(self.out_dir, name))
 
     def _load_existing(self) -> None:
+        """An append keeps the parent's shards, catalog parts and review, and its scene ids."""
+        import pyarrow.compute as pc
+
         from dynamicverse.io.reader import open_dataset
 
-        existing = open_dataset(self.out_dir)
-        if existing.manifest["rgb_format"] != self.rgb_format:
+        parent = self._parent
+        if parent["rgb_format"] != self.rgb_format:
             raise SchemaError(
-                f"cannot append rgb_format={self.rgb_format!r} to a dataset written with {existing.manifest['rgb_format']!r}",
+                f"cannot append rgb_format={self.rgb_format!r} to a dataset written with {parent['rgb_format']!r}",
                 file=self.out_dir,
                 field="rgb_format",
             )
-        self._scene_rows = existing.scenes.to_pylist()
-        self._frame_rows = existing.frames.to_pylist()
-        self._shards = list(existing.manifest["shards"])
-        # a human review of the existing scenes stays in force for them (dynamicverse.review)
-        self._kept_catalog = {k: v for k, v in existing.manifest["catalog"].items() if k == layout.REVIEW}
-        self._scene_ids = set(existing.scene_ids)
-        self._shard_index = len(self._shards)
+        existing = open_dataset(self.out_dir, review=False, version=parent["version"])
+        self._scene_ids = set(pc.unique(existing.scenes["scene_id"]).to_pylist())
 
     # -- writing ------------------------------------------------------------------------
 
@@ -209,6 +225,8 @@ class ShardWriter:
             if isinstance(err, DynamicVerseError):
                 raise err.with_context(scene=info.id)
             raise
+        for row in rows:
+            self._frame_rows.setdefault(row["shard"], []).append(row)
         self._publish_pending()
         if out_of_range:
             warnings.warn(
@@ -219,7 +237,6 @@ class ShardWriter:
         from dynamicverse.schemas.arrow import scene_info_to_row
 
         self._scene_rows.append(scene_info_to_row(info))
-        self._frame_rows.extend(rows)
         self._scene_ids.add(info.id)
         self.report.scenes += 1
         self.report.frames += len(rows)
@@ -306,57 +323,91 @@ class ShardWriter:
         self._pending = []
 
     def _publish_shard(self, shard: TarShard) -> None:
-        name = layout.shard_name(len(self._shards))
+        """Give a complete shard its final name and write its frames' catalog part beside it
+        (both unreferenced until the commit)."""
+        import pyarrow as pa
+
+        from dynamicverse.schemas.arrow import FRAMES_SCHEMA
+
+        name = layout.shard_name(shard.index)
         path = os.path.join(self.out_dir, name)
         publish(shard.tmp_path, path)
         size = os.path.getsize(path)
         self._shards.append({"name": name, "num_samples": shard.num_samples, "bytes": size, "sha256": sha256_of(path)})
+        rows = self._frame_rows.pop(name)
+        part = layout.frames_part_name(name)
+        write_arrow_atomic(pa.Table.from_pylist(rows, schema=FRAMES_SCHEMA), os.path.join(self.out_dir, part))
+        self._frame_parts.append({"name": part, "rows": len(rows), "sha256": sha256_of(os.path.join(self.out_dir, part))})
         self.report.shards.append(name)
         self.report.bytes += size
 
     # -- finishing ----------------------------------------------------------------------
 
     def close(self) -> WriteReport:
-        """Finish the last shard, write ``frames.parquet``, ``scenes.parquet`` (and the failures
-        table, when scenes failed), then ``manifest.json``."""
+        """Finish the last shard, write this write's scenes part (and the failures table, when
+        scenes failed), then commit the next version; an overwrite then removes the files only
+        the version it replaced referenced. Releases the directory's lock."""
         if self._closed:
             return self.report
         self._closed = True
-        if self._shard is not None:
-            if self._shard.num_samples:
-                self._shard.finish()
-                self._publish_shard(self._shard)
-            else:
-                self._shard.discard()
-            self._shard = None
+        try:
+            if self._shard is not None:
+                if self._shard.num_samples:
+                    self._shard.finish()
+                    self._publish_shard(self._shard)
+                else:
+                    self._shard.discard()
+                self._shard = None
+            new = self._snapshot()
+            self._write_failures()
+            snapshots.commit(self.out_dir, new)
+            if self.mode == "overwrite" and self._parent is not None:
+                snapshots.remove_unreferenced(self.out_dir, self._parent, new)
+        finally:
+            self._release()
+        return self.report
+
+    def _snapshot(self) -> dict:
+        """The next version: the parent's shards and parts (append) and this write's."""
         import pyarrow as pa
 
         from dynamicverse import __version__
-        from dynamicverse.schemas.arrow import FRAMES_SCHEMA, SCENES_SCHEMA
+        from dynamicverse.schemas.arrow import SCENES_SCHEMA
 
-        scenes_path = os.path.join(self.out_dir, layout.SCENES)
-        frames_path = os.path.join(self.out_dir, layout.FRAMES)
-        write_parquet_atomic(pa.Table.from_pylist(self._frame_rows, schema=FRAMES_SCHEMA), frames_path)
-        write_parquet_atomic(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), scenes_path)
-        self._write_failures()
-        manifest = {
+        parent = self._parent if self.mode == "append" else None
+        version = 1 + (self._parent["version"] if self._parent is not None else 0)
+        catalog = {"scenes": list(parent["catalog"]["scenes"]) if parent else [], "frames": list(parent["catalog"]["frames"]) if parent else []}
+        if parent and parent["catalog"].get("review"):
+            # a human review of the existing scenes stays in force for them (dynamicverse.review)
+            catalog["review"] = parent["catalog"]["review"]
+        if self._scene_rows or not catalog["scenes"]:
+            part = layout.scenes_part_name(version)
+            path = os.path.join(self.out_dir, part)
+            write_parquet_atomic(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), path)
+            catalog["scenes"].append({"name": part, "rows": len(self._scene_rows), "sha256": sha256_of(path)})
+        catalog["frames"].extend(self._frame_parts)
+        shards = (list(parent["shards"]) if parent else []) + self._shards
+        return {
             "format": layout.FORMAT_NAME,
+            "format_version": snapshots.FORMAT_VERSION,
+            "version": version,
+            "parent": None if self._parent is None else self._parent["version"],
+            "operation": self.mode if self._parent is not None else "create",
             "schema_version": SCHEMA_VERSION,
             "package_version": __version__,
             "rgb_format": self.rgb_format,
             "depth_encoding": codecs.depth_encoding(),
-            "num_scenes": len(self._scene_rows),
-            "num_frames": len(self._frame_rows),
-            "shards": self._shards,
-            "catalog": {layout.SCENES: sha256_of(scenes_path), layout.FRAMES: sha256_of(frames_path), **self._kept_catalog},
+            "num_scenes": sum(part["rows"] for part in catalog["scenes"]),
+            "num_frames": sum(part["rows"] for part in catalog["frames"]),
+            "shards": shards,
+            "catalog": catalog,
         }
-        write_bytes_atomic(os.path.join(self.out_dir, layout.MANIFEST), (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
-        return self.report
 
     def _write_failures(self) -> None:
         """Update the failures table: this writer's failed scenes in, the scenes now in the
         dataset out (an appended dataset keeps its earlier failures)."""
-        failures = {s: row for s, row in read_failures(self.out_dir).items() if s not in self._scene_ids}
+        earlier = read_failures(self.out_dir) if self.mode == "append" else {}
+        failures = {s: row for s, row in earlier.items() if s not in self._scene_ids}
         failures.update((row["scene"], row) for row in self.report.failures)
         write_failures(self.out_dir, failures)
 
@@ -369,6 +420,13 @@ class ShardWriter:
         else:
             for shard in self._pending + ([self._shard] if self._shard else []):
                 shard.discard()
+            self._closed = True
+            self._release()
+
+    def _release(self) -> None:
+        if self._lock is not None:
+            self._lock.__exit__(None, None, None)
+            self._lock = None
 
 
 def _stored_samples(dataset, info):

@@ -3,7 +3,7 @@ join the outputs of several nodes (:func:`build`, :func:`merge`).
 
 Layout of a build's output directory ``OUT``::
 
-    shard-*.tar, frames.parquet, scenes.parquet, manifest.json   the dataset (docs/format.md)
+    shard-*.tar, _catalog/, _versions/, manifest.json   the dataset (docs/format.md)
     failures.parquet       scenes that failed: scene, stage, error, message, traceback, time
     excluded.parquet       scenes a stage left out (the quality filter): scene, stage, reasons, time
     .dynamicverse/
@@ -26,15 +26,15 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
 
 from dynamicverse.errors import CatalogError, DatasetExistsError, SchemaError
 from dynamicverse.io import layout
+from dynamicverse.io.snapshot import DatasetLock
 from dynamicverse.io.records import EXCLUSIONS, FAILURES, read_exclusions, read_failures, write_exclusions, write_failures
-from dynamicverse.pipeline.assemble import assemble, staging_dir
+from dynamicverse.pipeline.assemble import assemble
 from dynamicverse.pipeline.cache import STATE_DIR, source_key, stage_keys
 from dynamicverse.pipeline.executors import EXECUTORS, StageBars, execute
 from dynamicverse.pipeline.parts import PART_INFO, PARTS, SceneJob, SceneOutcome, part_dir, part_key, remove_unfinished_parts, write_json
@@ -159,8 +159,18 @@ def build(
         raise ValueError(f"expected workers >= 1 and 0 <= node_rank < num_nodes, got {workers}, {node_rank}, {num_nodes}")
     config = as_pipeline_config(config)
     stages = default_graph(config)
-    builder = get_builder(source)(root, **(builder_options or {}))
     out = os.fspath(out)
+    with DatasetLock(out, "build", timeout=0):
+        builder = get_builder(source)(root, **(builder_options or {}))
+        return _build_locked(builder, stages, config, out, start, workers=workers, executor=executor, resume=resume,
+                             retry_failed=retry_failed, num_nodes=num_nodes, node_rank=node_rank, progress=progress, source=source,
+                             root=root)
+
+
+def _build_locked(builder, stages, config, out: str, start: float, *, workers, executor, resume, retry_failed, num_nodes, node_rank,
+                  progress, source, root) -> BuildReport:
+    """:func:`build`'s work, while this process holds ``out``'s lock (a second build of the same
+    ``out`` is refused: it would race for the same parts and the same dataset)."""
     _prepare_output(out, resume=resume or retry_failed)
     write_json(os.path.join(out, STATE_DIR, BUILD_INFO), {
         "source": source, "root": os.path.abspath(root), "builder_options": builder.options, "num_nodes": num_nodes,
@@ -199,6 +209,7 @@ def build(
     tick = time.perf_counter()
     parts = [(s, part_dir(out, s)) for s in selection if part_key(out, s) == keys[s][stages[-1].name]]
     written = assemble(out, parts, rgb_format=config.write.rgb_format, max_shard_bytes=config.write.max_shard_bytes)
+    write_failures(out, failures)  # the assembly's overwrite records only its own failures (none)
     report.stage_seconds["assemble"] = time.perf_counter() - tick
     report.scenes, report.frames, report.bytes = written.scenes, written.frames, written.bytes
     report.failed = [failures[s] for s in selection if s in failures]
@@ -214,10 +225,9 @@ def partition(scene_ids, num_nodes: int, node_rank: int) -> list[str]:
 
 def _prepare_output(out: str, *, resume: bool) -> None:
     """Refuse a non-empty ``out`` unless resuming; remove what an interrupted run left half-done."""
-    if os.path.isdir(out) and os.listdir(out) and not resume:
+    if os.path.isdir(out) and set(os.listdir(out)) - {layout.VERSIONS} and not resume:
         raise DatasetExistsError("output directory is not empty; pass resume=True (--resume) to continue or update the build there", file=out)
     remove_unfinished_parts(out)
-    shutil.rmtree(staging_dir(out), ignore_errors=True)
 
 
 # -- merging nodes ----------------------------------------------------------------------------
@@ -242,7 +252,7 @@ def merge(outs, out: str | os.PathLike, *, max_shard_bytes: int | None = None) -
 
     start = time.perf_counter()
     out = os.fspath(out)
-    if os.path.isdir(out) and os.listdir(out):
+    if os.path.isdir(out) and set(os.listdir(out)) - {layout.VERSIONS}:
         raise DatasetExistsError("output directory is not empty", file=out)
     inputs = [os.fspath(path) for path in outs]
     scenes: dict[str, tuple[str, object]] = {}

@@ -1,0 +1,264 @@
+"""Writes are transactions: crashes at every publish step, concurrent writers, readers during
+writes, versions, vacuum, and datasets written by release 0.1 (docs/format.md, "Snapshots")."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import shutil
+import signal
+import time
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from conftest import toy_scene
+from dynamicverse import open_dataset, write_dataset
+from dynamicverse.errors import CatalogError, DatasetLockedError
+from dynamicverse.io import snapshot as snapshots
+from dynamicverse.io.validate import validate_dataset
+
+#: The steps of a write that publish something, in order; a crash is injected before and after each.
+PUBLISH_STEPS = ("publish", "write_arrow_atomic", "write_parquet_atomic", "commit", "write_bytes_atomic", "remove_unreferenced")
+
+
+def _scene_ids(root) -> list[str]:
+    return open_dataset(root).scene_ids
+
+
+def _crashing_write(root, mode: str, scenes: list[str], step: str, when: str, nth: int) -> None:
+    """In a child: write ``scenes`` with ``mode``, and SIGKILL this process ``when`` ("before" or
+    "after") the ``nth`` call of publish step ``step``."""
+    from dynamicverse.io import atomic, snapshot, writer
+
+    modules = {"publish": writer, "write_arrow_atomic": writer, "write_parquet_atomic": writer, "commit": snapshot,
+               "write_bytes_atomic": snapshot, "remove_unreferenced": snapshot}
+    module = modules[step]
+    original = getattr(atomic, step, None) if step.startswith(("publish", "write_")) else getattr(snapshot, step)
+    calls = [0]
+
+    def wrapped(*args, **kwargs):
+        calls[0] += 1
+        if calls[0] == nth and when == "before":
+            os.kill(os.getpid(), signal.SIGKILL)
+        result = original(*args, **kwargs)
+        if calls[0] == nth and when == "after":
+            os.kill(os.getpid(), signal.SIGKILL)
+        return result
+
+    if step == "write_bytes_atomic":
+        snapshot.write_bytes_atomic = wrapped
+    else:
+        setattr(module, step, wrapped)
+    write_dataset([toy_scene(s, num_frames=3) for s in scenes], root, mode=mode, max_shard_bytes=6_000)
+
+
+def _run_crashing(root, mode, scenes, step, when, nth) -> int:
+    ctx = mp.get_context("fork")
+    child = ctx.Process(target=_crashing_write, args=(str(root), mode, scenes, step, when, nth))
+    child.start()
+    child.join(60)
+    return child.exitcode
+
+
+@pytest.mark.parametrize("mode", ["append", "overwrite"])
+@pytest.mark.parametrize("step", PUBLISH_STEPS)
+@pytest.mark.parametrize("when", ["before", "after"])
+def test_a_write_killed_at_any_publish_step_leaves_the_last_version_readable(tmp_path, mode, step, when):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=3), toy_scene("b", num_frames=3)], root, max_shard_bytes=6_000)
+    before = _scene_ids(root)
+    new = ["c", "d"]
+    code = _run_crashing(root, mode, new, step, when, nth=1)
+    committed = {"append": before + new, "overwrite": new}[mode]
+    seen = _scene_ids(root)
+    if code == -signal.SIGKILL:
+        # killed: the dataset is the previous version, or (killed after the commit) the new one
+        assert seen in (before, committed), (step, when, seen)
+    else:
+        assert code == 0 and seen == committed  # the step was never reached (overwrite only removes)
+    report = validate_dataset(str(root))
+    assert report.ok, [str(p) for p in report.problems]
+    # the next write succeeds and ignores (or reuses the names of) the leftovers
+    write_dataset([toy_scene("e", num_frames=3)], root, mode="append", max_shard_bytes=6_000)
+    assert _scene_ids(root) == seen + ["e"]
+    assert validate_dataset(str(root)).ok
+    snapshots.vacuum(root)
+    assert validate_dataset(str(root)).ok and _scene_ids(root) == seen + ["e"]
+    assert not [e for e in os.listdir(root) if e.endswith(".tmp")]
+
+
+def test_a_create_killed_before_its_commit_leaves_no_dataset_and_a_retry_works(tmp_path):
+    root = tmp_path / "ds"
+    assert _run_crashing(root, "create", ["a"], "commit", "before", nth=1) == -signal.SIGKILL
+    with pytest.raises(CatalogError, match="no committed version"):
+        open_dataset(root)
+    write_dataset([toy_scene("a", num_frames=3)], root, mode="overwrite")
+    assert _scene_ids(root) == ["a"] and validate_dataset(str(root)).ok
+
+
+def test_a_failing_source_during_overwrite_keeps_the_old_dataset(tmp_path):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=3)], root)
+
+    def scenes():
+        yield toy_scene("b", num_frames=3)
+        raise RuntimeError("the source broke")
+
+    with pytest.raises(RuntimeError, match="the source broke"):
+        write_dataset(scenes(), root, mode="overwrite")
+    assert _scene_ids(root) == ["a"] and validate_dataset(str(root)).ok
+
+
+def _append(root, name, timeout):
+    try:
+        write_dataset([toy_scene(name, num_frames=4)], root, mode="append", lock_timeout=timeout)
+        return "ok"
+    except DatasetLockedError as err:
+        return f"refused: {err}"
+
+
+@pytest.mark.parametrize("writers", [2, 4])
+def test_concurrent_appenders_all_land_exactly_once(tmp_path, writers):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("base", num_frames=4)], root)
+    names = [f"w{i}" for i in range(writers)]
+    with mp.get_context("spawn").Pool(writers) as pool:
+        results = pool.starmap(_append, [(str(root), n, 60.0) for n in names])
+    assert results == ["ok"] * writers
+    ids = _scene_ids(root)
+    assert sorted(ids) == sorted(["base", *names]) and len(ids) == len(set(ids))
+    assert validate_dataset(str(root)).ok
+    assert snapshots.list_versions(root) == list(range(1, writers + 2))
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("base", num_frames=4)], root)
+    with snapshots.DatasetLock(root, "a long build"):
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(1) as pool:
+            result = pool.apply(_append, (str(root), "late", 0.0))
+    assert result.startswith("refused:") and f"pid {os.getpid()}" in result and "a long build" in result
+    assert _scene_ids(root) == ["base"]
+
+
+def _read_loop(root, seconds: float, queue) -> None:
+    errors, opens = [], 0
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            ds = open_dataset(root)
+            ds.scene(ds.scene_ids[-1])[0]
+            opens += 1
+        except Exception as err:  # noqa: BLE001 - any error is the failure this test looks for
+            errors.append(f"{type(err).__name__}: {err}")
+    queue.put((opens, errors))
+
+
+def test_a_reader_looping_while_writers_append_never_errors(tmp_path):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("base", num_frames=4)], root)
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    reader = ctx.Process(target=_read_loop, args=(str(root), 6.0, queue))
+    reader.start()
+    for i in range(8):
+        write_dataset([toy_scene(f"s{i}", num_frames=4)], root, mode="append")
+    opens, errors = queue.get(timeout=60)
+    reader.join(30)
+    assert not errors, errors[:3]
+    assert opens > 10
+
+
+def test_versions_can_be_listed_opened_and_vacuumed(tmp_path):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=3)], root)
+    write_dataset([toy_scene("b", num_frames=3)], root, mode="append")
+    write_dataset([toy_scene("c", num_frames=3)], root, mode="append")
+    assert snapshots.list_versions(root) == [1, 2, 3]
+    assert [open_dataset(root, version=v).scene_ids for v in (1, 2, 3)] == [["a"], ["a", "b"], ["a", "b", "c"]]
+    with pytest.raises(CatalogError, match="no version 7"):
+        open_dataset(root, version=7)
+    # an append wrote only the new scene's files: the first version's parts are untouched
+    first = snapshots.read_snapshot(root, 1)["catalog"]
+    third = snapshots.read_snapshot(root, 3)["catalog"]
+    assert third["scenes"][0] == first["scenes"][0] and third["frames"][0] == first["frames"][0]
+    assert len(third["scenes"]) == 3
+    (tmp_path / "ds" / "shard-000099.tar").write_bytes(b"left by a crashed writer")
+    removed = snapshots.vacuum(root, keep=2)
+    assert "shard-000099.tar" in removed and "_versions/00000000000000000001.json" in removed
+    assert snapshots.list_versions(root) == [2, 3]
+    assert open_dataset(root, version=2).scene_ids == ["a", "b"] and validate_dataset(str(root)).ok
+
+
+def test_a_release_0_1_dataset_opens_and_takes_appends(tmp_path):
+    """A dataset in release 0.1's layout (manifest.json, frames.parquet and scenes.parquet at the
+    root, catalog ``{file: sha256}``), made from this release's parts the way 0.1 wrote them."""
+    import hashlib
+
+    root, legacy = tmp_path / "new", tmp_path / "legacy"
+    write_dataset([toy_scene("a", num_frames=3), toy_scene("b", num_frames=3)], root)
+    ds = open_dataset(root)
+    legacy.mkdir()
+    for shard in ds.manifest["shards"]:
+        shutil.copy(root / shard["name"], legacy / shard["name"])
+    pq.write_table(ds.frames, legacy / "frames.parquet", compression="zstd")
+    pq.write_table(ds.scenes, legacy / "scenes.parquet", compression="zstd")
+    digest = {name: hashlib.sha256((legacy / name).read_bytes()).hexdigest() for name in ("frames.parquet", "scenes.parquet")}
+    manifest = {k: ds.manifest[k] for k in ("format", "schema_version", "package_version", "rgb_format", "depth_encoding", "shards")}
+    manifest.update(num_scenes=2, num_frames=6, catalog=digest)
+    (legacy / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+    old = open_dataset(legacy)
+    assert old.manifest["version"] == 0 and old.scene_ids == ["a", "b"] and validate_dataset(str(legacy)).ok
+    assert old.frames.to_pylist() == ds.frames.to_pylist()
+    write_dataset([toy_scene("c", num_frames=3)], legacy, mode="append")
+    assert open_dataset(legacy).scene_ids == ["a", "b", "c"] and validate_dataset(str(legacy)).ok
+    assert open_dataset(legacy, version=0).scene_ids == ["a", "b"]
+    write_dataset([toy_scene("d", num_frames=3)], legacy, mode="overwrite")
+    assert open_dataset(legacy).scene_ids == ["d"] and not (legacy / "frames.parquet").exists()
+
+
+def test_a_newer_catalog_format_is_refused(tmp_path):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=3)], root)
+    newest = root / "_versions" / "00000000000000000001.json"
+    snapshot = json.loads(newest.read_text())
+    snapshot["format_version"] = 99
+    newest.write_text(json.dumps(snapshot))
+    with pytest.raises(CatalogError, match="catalog format version 99") as info:
+        open_dataset(root)
+    assert info.value.file == str(newest)
+
+
+def test_two_builds_into_one_out_the_second_is_refused(tmp_path):
+    from dynamicverse.pipeline import build
+
+    with snapshots.DatasetLock(tmp_path / "out", "build"):
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(1) as pool:
+            message = pool.apply(_try_build, (str(tmp_path / "out"),))
+    assert "another writer holds this dataset's lock" in message and "build since" in message
+    assert build is not None
+
+
+def _try_build(out: str) -> str:
+    from dynamicverse.pipeline import build
+
+    try:
+        build("synthetic", "unused", out, resume=True, builder_options={"scenes": 1})
+    except DatasetLockedError as err:
+        return str(err)
+    return "built"
+
+
+def test_arrow_parts_are_what_the_reader_memory_maps(tmp_path):
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=3)], root)
+    (part,) = snapshots.read_snapshot(root)["catalog"]["frames"]
+    with pa.memory_map(str(root / part["name"])) as source:
+        table = pa.ipc.open_file(source).read_all()
+    assert table.num_rows == 3 and table.column("scene_id").to_pylist() == ["a"] * 3
