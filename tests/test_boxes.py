@@ -29,6 +29,7 @@ from dynamicverse.boxes import (
 )
 from dynamicverse.errors import GeometryError
 from dynamicverse.models import corrupt_depth_prior
+from dynamicverse.pipeline.artefacts import SceneView
 from dynamicverse.pipeline.graph import validate_graph
 from dynamicverse.pipeline.stages import CurateStage
 from dynamicverse.schemas import Boxes3D
@@ -278,7 +279,7 @@ def synthetic(tmp_path_factory):
     for seed, scene_id in enumerate(builder.scene_ids()):
         scene = builder.load_scene(scene_id)
         world = build_world(seed, **SIZE, camera_motion=scene.metadata["camera_motion"])
-        artefacts = CurateStage().run(scene, {})
+        artefacts = CurateStage().run(SceneView(scene, {}))
         artefacts["depth"] = np.stack([scene.load_depth(t) for t in range(scene.num_frames)])
         artefacts["instance_mask"] = np.stack([scene.load_instance_mask(t) for t in range(scene.num_frames)])
         truth = {str(obj.id): world.boxes(j) for j, obj in enumerate(world.objects)}
@@ -294,7 +295,7 @@ def medians(scenes, config: BoxesConfig, depth: str = "true") -> dict:
         if depth == "noisy":  # smooth per-frame scale drift and correlated noise, like a refined depth prior
             noisy, _ = corrupt_depth_prior(artefacts["depth"], world.K, world.seed, scale_drift=0.05, noise=0.03, focal_error=0.0)
             artefacts = {**artefacts, "depth": noisy}
-        for row in box_errors(BoxesStage(config).run(scene, artefacts)["boxes"], truth):
+        for row in box_errors(BoxesStage(config).run(SceneView(scene, artefacts))["boxes"], truth):
             rows[categories[row["id"]]].append(row)
     return {cat: (np.median([r["iou"] for r in r_]), np.median([r["size_error"] for r in r_])) for cat, r_ in rows.items()}
 
@@ -319,7 +320,7 @@ def test_normals_boxes_of_the_synthetic_objects_with_noisy_depth(synthetic):
 def test_stage_output_follows_the_contract_and_reads_the_source(synthetic):
     scene, artefacts, truth, _, world = synthetic[0]
     source_only = {k: artefacts[k] for k in ("frame_indices", "timestamps", "fps")}  # depth, masks, cameras from the source
-    out = BoxesStage(BoxesConfig(up=UP)).run(scene, source_only)
+    out = BoxesStage(BoxesConfig(up=UP)).run(SceneView(scene, source_only))
     assert out["boxes_sources"] == {"objects.boxes": "measured:boxes:v1"}
     assert set(out["boxes"]) == {"1", "2", "3"}
     visible = world.visible_frames()
@@ -329,7 +330,7 @@ def test_stage_output_follows_the_contract_and_reads_the_source(synthetic):
         Boxes3D(**entry)  # valid for the schema: positive sizes, unit quaternions
         for q in entry["rotation"]:  # gravity boxes: y axis along the configured up
             np.testing.assert_allclose(OrientedBox.from_quaternion([0, 0, 0], [1, 1, 1], q).rotation[:, 1], UP, atol=1e-9)
-    from_arrays = BoxesStage(BoxesConfig(up=UP)).run(scene, artefacts)["boxes"]  # the same data given as artefacts
+    from_arrays = BoxesStage(BoxesConfig(up=UP)).run(SceneView(scene, artefacts))["boxes"]  # the same data given as artefacts
     for key, entry in out["boxes"].items():
         for name, value in entry.items():
             np.testing.assert_array_equal(value, from_arrays[key][name])
@@ -337,12 +338,12 @@ def test_stage_output_follows_the_contract_and_reads_the_source(synthetic):
 
 def test_stage_leaves_out_what_it_cannot_measure(synthetic):
     scene, artefacts, _, _, _ = synthetic[0]
-    assert BoxesStage(BoxesConfig(min_pixels=10**6)).run(scene, artefacts) == {"boxes": {}}  # too few pixels everywhere
-    only_second = BoxesStage().run(scene, {**artefacts, "objects": [{"id": 2, "category": "unknown", "dynamic": True}]})
+    assert BoxesStage(BoxesConfig(min_pixels=10**6)).run(SceneView(scene, artefacts)) == {"boxes": {}}  # too few pixels everywhere
+    only_second = BoxesStage().run(SceneView(scene, {**artefacts, "objects": [{"id": 2, "category": "unknown", "dynamic": True}]}))
     assert set(only_second["boxes"]) == {"2"}  # the objects artefact replaces the source's list
     masks = artefacts["instance_mask"].copy()
     masks[3][masks[3] == 2] = 0
-    gap = BoxesStage().run(scene, {**artefacts, "instance_mask": masks})["boxes"]["2"]["frames"]
+    gap = BoxesStage().run(SceneView(scene, {**artefacts, "instance_mask": masks}))["boxes"]["2"]["frames"]
     assert 3 not in gap.tolist() and len(gap) == 5
 
 
@@ -364,13 +365,13 @@ def test_stage_plugs_into_a_graph_and_validates_its_config():
         name, inputs, version, num_gpus, cacheable, config = "upstream", ("source",), 1, 0, True, None
         outputs = ("K", "cam2world", "depth", "objects", "instance_mask")
 
-        def run(self, scene, artefacts):
+        def run(self, view):
             return {}
 
     class Sink:
         name, inputs, outputs, version, num_gpus, cacheable, config = "write", ("boxes",), (SCENE,), 1, 0, False, None
 
-        def run(self, scene, artefacts):
+        def run(self, view):
             return {}
 
     validate_graph([CurateStage(), Producer(), BoxesStage(), Sink()])

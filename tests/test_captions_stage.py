@@ -35,7 +35,7 @@ def synthetic(tmp_path_factory):
 
 def _artefacts(scene, world, curate: CurateConfig | None = None) -> dict:
     """Curate's artefacts plus the true boxes of the curated frames (indices renumbered 0..T-1)."""
-    artefacts = CurateStage(curate).run(scene, {})
+    artefacts = CurateStage(curate).run(SceneView(scene, {}))
     indices = artefacts["frame_indices"]
     boxes = {}
     for j, obj in enumerate(world.objects):
@@ -51,7 +51,7 @@ def _artefacts(scene, world, curate: CurateConfig | None = None) -> dict:
 def test_template_captions_of_a_synthetic_scene_follow_the_truth(synthetic):
     scene, world = synthetic
     artefacts = _artefacts(scene, world)
-    out = CaptionsStage().run(scene, artefacts)
+    out = CaptionsStage().run(SceneView(scene, artefacts))
     captions, sources = out["captions"], out["captions_sources"]
     assert sources == {
         "captions.objects": "template:object_caption:v1", "captions.scene": "template:scene_caption:v1",
@@ -83,7 +83,7 @@ def test_template_captions_on_subsampled_frames_and_selected_levels(synthetic):
     scene, world = synthetic
     artefacts = _artefacts(scene, world, CurateConfig(fps=5.0))
     assert len(artefacts["frame_indices"]) == 6
-    out = CaptionsStage(CaptionsConfig(levels=("camera", "objects"))).run(scene, artefacts)
+    out = CaptionsStage(CaptionsConfig(levels=("camera", "objects"))).run(SceneView(scene, artefacts))
     assert out["captions"]["scene"] is None and out["captions"]["summary"] is None
     assert set(out["captions_sources"]) == {"captions.camera", "captions.objects"}
     assert "throughout the clip (0.0-1.0 s)" in out["captions"]["camera"] or "From 0.0 s" in out["captions"]["camera"]
@@ -95,7 +95,7 @@ def test_geometry_without_a_depth_prior_gives_captions_without_metric_numbers(sy
     sources = "dynamic_ba:depth_prior=constant:1,tracker=lucas_kanade,flow=dis,masks=source"
     artefacts = {**_artefacts(scene, world), "geometry_sources": {"cam2world": sources, "depth": sources}, "geometry_metric": np.False_}
     assert not SceneView(scene, artefacts).geometry_metric and SceneView(scene, {"geometry_sources": {"cam2world": "ground_truth:synthetic"}}).geometry_metric
-    captions = CaptionsStage().run(scene, artefacts)["captions"]
+    captions = CaptionsStage().run(SceneView(scene, artefacts))["captions"]
     assert " m/s" not in captions["summary"] and " m)" not in captions["summary"] and "spans about" not in captions["scene"]
     assert captions["objects"]["1"].startswith("The box #1 is seen from 0.0 s to 1.1 s. It moves")
     assert "deg/s" in captions["camera"]  # rotations keep their speeds
@@ -103,8 +103,8 @@ def test_geometry_without_a_depth_prior_gives_captions_without_metric_numbers(sy
 
 def test_objects_without_boxes_and_the_objects_artefact(synthetic):
     scene, world = synthetic
-    artefacts = {**CurateStage().run(scene, {}), "objects": [{"id": 4, "category": "unknown", "dynamic": True}]}
-    out = CaptionsStage().run(scene, artefacts)
+    artefacts = {**CurateStage().run(SceneView(scene, {})), "objects": [{"id": 4, "category": "unknown", "dynamic": True}]}
+    out = CaptionsStage().run(SceneView(scene, artefacts))
     assert out["captions"]["objects"] == {"4": "The object is a moving object whose 3D extent was not measured."}
     assert out["captions"]["scene"].startswith("The scene shows an object. The visible scene")
 
@@ -122,14 +122,14 @@ class _Producer:
     name, inputs, version, num_gpus, cacheable, config = "upstream", ("source",), 1, 0, True, None
     outputs = ("K", "cam2world", "depth", "geometry_metric", "objects", "instance_mask", "boxes")
 
-    def run(self, scene, artefacts):  # pragma: no cover - never run
+    def run(self, view):  # pragma: no cover - never run
         return {}
 
 
 class _Sink:
     name, inputs, outputs, version, num_gpus, cacheable, config = "write", ("captions",), ("scene",), 1, 0, False, None
 
-    def run(self, scene, artefacts):  # pragma: no cover - never run
+    def run(self, view):  # pragma: no cover - never run
         return {}
 
 
@@ -174,12 +174,12 @@ def test_model_captions_end_to_end(synthetic):
     with chat_server() as server:
         server.reply(*objects, scene_reply, '{"summary": "In a room, two boxes and a blob move while the camera circles."}')
         config = CaptionsConfig(backend=f"openai:{server.url}:test-vlm", num_frames=4, object_frames=3, image_side=32)
-        out = CaptionsStage(config).run(scene, artefacts)
+        out = CaptionsStage(config).run(SceneView(scene, artefacts))
     captions, sources = out["captions"], out["captions_sources"]
     assert captions["objects"] == {"1": "A red box tumbles to the left.", "2": "A box spins.", "3": "A soft blob wobbles."}
     assert captions["scene"] == "Two boxes and a blob move around a room."  # the reasoning is dropped
     assert captions["summary"] == "In a room, two boxes and a blob move while the camera circles."
-    assert captions["camera"] == CaptionsStage().run(scene, artefacts)["captions"]["camera"]  # measured, not asked
+    assert captions["camera"] == CaptionsStage().run(SceneView(scene, artefacts))["captions"]["camera"]  # measured, not asked
     assert sources == {
         "captions.objects": "openai:test-vlm:prompt=object_caption.v1", "captions.scene": "openai:test-vlm:prompt=scene_caption.v1",
         "captions.camera": "template:camera_motion:v1", "captions.summary": "openai:test-vlm:prompt=caption_rephrase.v1",
@@ -224,7 +224,7 @@ def test_model_captions_with_a_dam_object_server_a_model_camera_and_a_retry(synt
             backend=f"openai:{server.url}:vlm", object_backend=f"openai:{server.url}:dam", mask_mode="rgba",
             camera="model", object_frames=2, num_frames=2, image_side=48, retries=1,
         )
-        out = CaptionsStage(config).run(scene, artefacts)
+        out = CaptionsStage(config).run(SceneView(scene, artefacts))
     requests = server.requests
     assert [r["body"]["model"] for r in requests] == ["dam"] * 4 + ["vlm"] * 3
     retry = requests[1]["body"]["messages"]
@@ -234,7 +234,7 @@ def test_model_captions_with_a_dam_object_server_a_model_camera_and_a_retry(synt
     first_visible = next(t for t in range(12) if np.any(scene.load_instance_mask(t) == 1))
     assert np.array_equal(rgba[..., 3] > 0, scene.load_instance_mask(first_visible) == 1)  # the mask in alpha
     camera_prompt = _prompt(requests[4])
-    measured = CaptionsStage().run(scene, artefacts)["captions"]["camera"]
+    measured = CaptionsStage().run(SceneView(scene, artefacts))["captions"]["camera"]
     assert f"A measurement of the camera trajectory from 3D reconstruction says: {measured}" in camera_prompt
     assert out["captions"]["camera"] == "The camera circles the room, turning left."
     assert out["captions_sources"]["captions.objects"] == "openai:dam:prompt=object_caption.v1"
@@ -246,9 +246,9 @@ def test_a_model_backend_asked_only_for_the_measured_camera_caption_sends_nothin
     scene, world = synthetic
     with chat_server() as server:
         config = CaptionsConfig(backend=f"openai:{server.url}:vlm", levels=("camera",))
-        out = CaptionsStage(config).run(scene, _artefacts(scene, world))
+        out = CaptionsStage(config).run(SceneView(scene, _artefacts(scene, world)))
     assert server.requests == [] and out["captions_sources"] == {"captions.camera": "template:camera_motion:v1"}
-    assert out["captions"]["camera"] == CaptionsStage().run(scene, _artefacts(scene, world))["captions"]["camera"]
+    assert out["captions"]["camera"] == CaptionsStage().run(SceneView(scene, _artefacts(scene, world)))["captions"]["camera"]
 
 
 def test_a_model_that_never_answers_in_json_fails_the_scene(synthetic):
@@ -259,4 +259,4 @@ def test_a_model_that_never_answers_in_json_fails_the_scene(synthetic):
         server.reply("no", "still no")
         config = CaptionsConfig(backend=f"openai:{server.url}:vlm", levels=("objects",), retries=1)
         with pytest.raises(ReplyParseError, match="gave no usable JSON in 2 replies"):
-            CaptionsStage(config).run(scene, _artefacts(scene, world))
+            CaptionsStage(config).run(SceneView(scene, _artefacts(scene, world)))

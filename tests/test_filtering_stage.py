@@ -12,7 +12,7 @@ from dynamicverse.errors import ConfigError
 from dynamicverse.filtering import FEATURE_NAMES, FilterConfig, FilterStage
 from dynamicverse.filtering.judge import check_judgement, judge_video
 from dynamicverse.models.chat import OpenAIChat, ReplyParseError
-from dynamicverse.pipeline.artefacts import SOURCE
+from dynamicverse.pipeline.artefacts import SOURCE, SceneView
 from dynamicverse.pipeline.graph import validate_graph
 from dynamicverse.pipeline.stages import AssembleStage, CurateStage, ReconstructStage
 from tests.chat_server import chat_server
@@ -25,8 +25,8 @@ def scene_and_artefacts(tmp_path_factory):
 
     builder = SyntheticBuilder(tmp_path_factory.mktemp("src"), scenes=1, num_frames=8, height=64, width=96)
     scene = builder.load_scene(builder.scene_ids()[0])
-    artefacts = CurateStage().run(scene, {})
-    artefacts.update(ReconstructStage().run(scene, artefacts))
+    artefacts = CurateStage().run(SceneView(scene, {}))
+    artefacts.update(ReconstructStage().run(SceneView(scene, artefacts)))
     return scene, artefacts
 
 
@@ -44,7 +44,7 @@ def constant_model(tmp_path, score: float, names=FEATURE_NAMES) -> str:
 
 def test_offline_default_gives_features_only_and_keeps_the_scene(scene_and_artefacts):
     scene, artefacts = scene_and_artefacts
-    out = FilterStage().run(scene, artefacts)
+    out = FilterStage().run(SceneView(scene, artefacts))
     assert set(out) == set(FilterStage.outputs) - {"excluded"}  # a kept scene is not excluded
     quality = out["quality"]
     assert set(quality) == {"score", "features"} and quality["score"] is None
@@ -65,20 +65,20 @@ def test_offline_default_gives_features_only_and_keeps_the_scene(scene_and_artef
 def test_a_model_scores_the_scene_and_the_threshold_marks_it(scene_and_artefacts, tmp_path):
     scene, artefacts = scene_and_artefacts
     path = constant_model(tmp_path, 1.0)
-    out = FilterStage(FilterConfig(model=path, threshold=2.5)).run(scene, artefacts)
+    out = FilterStage(FilterConfig(model=path, threshold=2.5)).run(SceneView(scene, artefacts))
     assert out["quality"]["score"] == pytest.approx(1.0)
     assert out["quality_verdict"]["keep"] is False
     assert out["quality_verdict"]["reasons"] == ["quality score 1.00 is below the threshold 2.5"]
     assert out["quality_sources"]["quality.score"].startswith("random_forest:")
-    assert FilterStage(FilterConfig(model=path, threshold=0.5)).run(scene, artefacts)["quality_verdict"]["keep"] is True
+    assert FilterStage(FilterConfig(model=path, threshold=0.5)).run(SceneView(scene, artefacts))["quality_verdict"]["keep"] is True
 
 
 def test_a_model_on_other_features_than_configured_is_refused(scene_and_artefacts, tmp_path):
     scene, artefacts = scene_and_artefacts
     path = constant_model(tmp_path, 3.0, names=("blur", "motion_smoothness"))
     with pytest.raises(ConfigError, match=r"trained on the features \['blur', 'motion_smoothness'\]"):
-        FilterStage(FilterConfig(model=path)).run(scene, artefacts)
-    out = FilterStage(FilterConfig(model=path, scores=("motion_smoothness", "blur"))).run(scene, artefacts)
+        FilterStage(FilterConfig(model=path)).run(SceneView(scene, artefacts))
+    out = FilterStage(FilterConfig(model=path, scores=("motion_smoothness", "blur"))).run(SceneView(scene, artefacts))
     assert set(out["quality"]["features"]) == {"blur", "motion_smoothness"} and out["quality"]["score"] == pytest.approx(3.0)
 
 
@@ -96,8 +96,8 @@ def test_the_stage_fits_the_graph_and_the_writer_stores_its_quality(scene_and_ar
     stages = [CurateStage(), ReconstructStage(), FilterStage()]
     upstream = tuple(dict.fromkeys([SOURCE, *(name for s in stages for name in s.outputs)]))
     validate_graph([*stages, AssembleStage(inputs=upstream)])
-    out = FilterStage().run(scene, artefacts)
-    info = AssembleStage().run(scene, {**artefacts, **out})["scene"].info
+    out = FilterStage().run(SceneView(scene, artefacts))
+    info = AssembleStage().run(SceneView(scene, {**artefacts, **out}))["scene"].info
     assert info.quality.score is None and info.quality.features == out["quality"]["features"]
     assert info.provenance.modality_sources["quality.features.blur"] == out["quality_sources"]["quality.features.blur"]
 
@@ -148,8 +148,8 @@ def test_the_stage_drops_a_scene_the_vlm_judges_unsuitable(scene_and_artefacts):
     with chat_server() as server:
         server.reply('{"suitable": false, "reason": "nothing real: a rendered cartoon"}', '{"suitable": true, "reason": "a room"}')
         config = FilterConfig(judge=f"openai:{server.url}:qwen2.5-vl", judge_frames=2, scores=("blur",))
-        dropped = FilterStage(config).run(scene, artefacts)
-        kept = FilterStage(config).run(scene, artefacts)
+        dropped = FilterStage(config).run(SceneView(scene, artefacts))
+        kept = FilterStage(config).run(SceneView(scene, artefacts))
     assert dropped["quality_verdict"] == {"keep": False, "reasons": ["the VLM judged the video unsuitable: nothing real: a rendered cartoon"]}
     assert dropped["excluded"] == dropped["quality_verdict"]["reasons"]  # left out of the dataset by the runner
     assert kept["quality_verdict"] == {"keep": True, "reasons": []} and "excluded" not in kept

@@ -18,6 +18,7 @@ from dynamicverse.objects.evaluate import instance_match
 from dynamicverse.objects.segment import Sa2VASegmenter, category_instances, get_segmenter
 from dynamicverse.objects.stage import ObjectsConfig, ObjectsStage
 from dynamicverse.objects.vlm import ask_moving_objects, check_moving_objects
+from dynamicverse.pipeline.artefacts import SceneView
 from dynamicverse.pipeline.stages import CurateStage
 
 ANSWER = '```json\n[{"name": "Sliding  Box", "reason": "slides over the floor"}, {"name": "wobbly blob", "reason": "deforms as it moves"},]\n```'
@@ -137,7 +138,7 @@ def test_model_backend_end_to_end(tmp_path):
     with chat_server() as server:
         server.reply("Let me look... a box slides, a blob wobbles.", ANSWER)
         stage = ObjectsStage(config, chat=OpenAIChat(server.url, "qwen2.5-vl-7b"), segmenter=Sa2VASegmenter(model=sa2va, processor=None))
-        out = stage.run(bare, CurateStage().run(bare, {}))
+        out = stage.run(SceneView(bare, CurateStage().run(SceneView(bare, {}))))
         images = sum(p["type"] == "image_url" for p in server.requests[0]["body"]["messages"][0]["content"])
     assert len(server.requests) == 2 and images == len(out["keyframes"]) == 3  # ceil(0.2 * 12)
     assert [c["text"] for c in sa2va.calls] == ["<image>Please segment the sliding box.", "<image>Please segment the wobbly blob."]
@@ -153,5 +154,5 @@ def test_model_backend_end_to_end(tmp_path):
         "objects.dynamic": "openai:qwen2.5-vl-7b:prompt=moving_objects.v1",
     }
     with chat_server() as server:  # a source with annotations keeps them: no model is asked
-        kept = ObjectsStage(config, chat=OpenAIChat(server.url, "m"), segmenter=Sa2VASegmenter(model=sa2va, processor=None)).run(scene, CurateStage().run(scene, {}))
+        kept = ObjectsStage(config, chat=OpenAIChat(server.url, "m"), segmenter=Sa2VASegmenter(model=sa2va, processor=None)).run(SceneView(scene, CurateStage().run(SceneView(scene, {}))))
         assert server.requests == [] and kept["objects_sources"]["objects.categories"] == "ground_truth:synthetic"

@@ -16,7 +16,7 @@ from dynamicverse.objects.evaluate import instance_match
 from dynamicverse.objects.stage import ObjectsConfig, ObjectsStage
 from dynamicverse.pipeline.cache import stage_keys
 from dynamicverse.pipeline.parts import SceneJob, part_dir, run_scene
-from dynamicverse.pipeline.artefacts import SOURCE
+from dynamicverse.pipeline.artefacts import SOURCE, SceneView
 from dynamicverse.pipeline.graph import validate_graph
 from dynamicverse.pipeline.stages import AssembleStage, CurateStage, ReconstructStage
 
@@ -41,13 +41,13 @@ def _truth(builder, scene_id: str) -> tuple[np.ndarray, np.ndarray]:
 def test_source_annotations_are_kept(tmp_path):
     builder, ids = _video(tmp_path, 1, num_frames=8, height=48, width=64)
     scene = builder.load_scene(ids[0])
-    out = ObjectsStage().run(scene, CurateStage().run(scene, {}))
+    out = ObjectsStage().run(SceneView(scene, CurateStage().run(SceneView(scene, {}))))
     assert "instance_mask" not in out  # the writer and later stages read the source's masks
     assert out["objects"] == [{"id": o.id, "category": o.category, "dynamic": o.dynamic} for o in scene.objects]
     assert out["objects_sources"] == {name: "ground_truth:synthetic" for name in ("instance_mask", "objects.categories", "objects.dynamic")}
     assert out["keyframes"].dtype == np.int64 and len(out["keyframes"]) == 1  # ceil(0.1 * 8)
     # ids in the masks that the source does not list are kept, honestly as "unknown"
-    unlisted = ObjectsStage().run(dataclasses.replace(scene, objects=scene.objects[:1]), CurateStage().run(scene, {}))
+    unlisted = ObjectsStage().run(SceneView(dataclasses.replace(scene, objects=scene.objects[:1]), CurateStage().run(SceneView(scene, {}))))
     assert [o["category"] for o in unlisted["objects"]][1:] == ["unknown"] * (len(scene.objects) - 1)
     assert unlisted["objects"][1]["dynamic"] is None
 
@@ -61,7 +61,7 @@ def test_motion_segmentation_of_true_dynamic_masks(tmp_path):
     for scene_id in ids:
         truth, dynamic = _truth(builder, scene_id)
         scene = _without_masks(builder.load_scene(scene_id))
-        out = ObjectsStage().run(scene, {**CurateStage().run(scene, {}), "dynamic_mask": dynamic})
+        out = ObjectsStage().run(SceneView(scene, {**CurateStage().run(SceneView(scene, {})), "dynamic_mask": dynamic}))
         mask, objects = out["instance_mask"], out["objects"]
         assert mask.dtype == np.uint16 and mask.shape == truth.shape
         assert [o["id"] for o in objects] == list(range(1, int(mask.max()) + 1))
@@ -87,7 +87,7 @@ def test_motion_segmentation_of_epipolar_masks(tmp_path):
         scene = _without_masks(builder.load_scene(ids[seed]))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the masking reports its homography fallback
-            out = ObjectsStage().run(scene, CurateStage().run(scene, {}))
+            out = ObjectsStage().run(SceneView(scene, CurateStage().run(SceneView(scene, {}))))
         assert out["objects_sources"]["instance_mask"].startswith("motion_segmentation:v1:dynamic_mask=epipolar")
         scores.append(instance_match(out["instance_mask"], truth))
     # measured: best IoU 0.54 / 0.74 per scene (mean 0.64), id stability 0.85 / 1.0
@@ -101,7 +101,7 @@ def test_annotations_can_be_ignored(tmp_path):
     builder, ids = _video(tmp_path, 1, num_frames=8, height=48, width=64)
     scene = builder.load_scene(ids[0])
     truth, dynamic = _truth(builder, ids[0])
-    out = ObjectsStage(ObjectsConfig(use_source=False, min_region_px=16)).run(scene, {**CurateStage().run(scene, {}), "dynamic_mask": dynamic})
+    out = ObjectsStage(ObjectsConfig(use_source=False, min_region_px=16)).run(SceneView(scene, {**CurateStage().run(SceneView(scene, {})), "dynamic_mask": dynamic}))
     assert "instance_mask" in out and {o["category"] for o in out["objects"]} == {"unknown"}
     assert instance_match(out["instance_mask"], truth)["mean_id_stability"] == 1.0
 

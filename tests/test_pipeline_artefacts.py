@@ -1,10 +1,12 @@
 """The stage contract (dynamicverse.pipeline.artefacts): what a SceneView reads from the
-artefacts and what from the source, how often it decodes a source frame, and the
-reconstruct stage's geometry_metric artefact."""
+artefacts and what from the source, how often it decodes a source frame (in one view, and in
+the one view the runner passes to every stage of a scene), and the reconstruct stage's
+geometry_metric artefact."""
 
 from __future__ import annotations
 
 import collections
+import dataclasses
 import warnings
 
 import numpy as np
@@ -12,8 +14,12 @@ import pytest
 
 from dynamicverse.builders import SourceScene
 from dynamicverse.builders.base import SourceObject
+from dynamicverse.builders.synthetic import SyntheticBuilder
 from dynamicverse.errors import SchemaError
-from dynamicverse.pipeline.artefacts import SceneView, Stage, StageObject
+from dynamicverse.pipeline.artefacts import PER_FRAME, SceneView, Stage, StageObject
+from dynamicverse.pipeline.cache import stage_keys
+from dynamicverse.pipeline.graph import default_graph
+from dynamicverse.pipeline.parts import SceneJob, run_scene
 from dynamicverse.pipeline.stages import CurateStage, ReconstructStage
 from dynamicverse.synthetic import build_world
 
@@ -69,6 +75,50 @@ def test_a_source_frame_is_decoded_once_per_view_unless_read_in_one_pass():
     assert calls["instance_mask"] == 2
 
 
+def test_a_stage_artefact_releases_what_the_view_held_of_the_source():
+    scene, calls = counted_scene()
+    artefacts = {"frame_indices": np.arange(T)}
+    view = SceneView(scene, artefacts)
+    held = view.stack("depth")
+    assert view.stack("depth") is held and calls["depth"] == T
+    artefacts["depth"] = np.zeros((T, H, W), np.float32)  # what the runner does after a stage made depth
+    view.release("depth")
+    assert view.depth(1).max() == 0 and view.stack("depth") is artefacts["depth"]
+    del artefacts["depth"]
+    assert view.depth(1).max() == 1 and calls["depth"] == T + 1  # decoded again: the view no longer held it
+
+
+class _CountingBuilder:
+    """A builder whose scenes count each source frame's decodes, by modality and frame."""
+
+    def __init__(self, builder) -> None:
+        self.builder, self.calls = builder, collections.Counter()
+
+    def load_scene(self, scene_id: str) -> SourceScene:
+        scene = self.builder.load_scene(scene_id)
+
+        def counted(name, load):
+            def read(i):
+                self.calls[name, int(i)] += 1
+                return load(i)
+
+            return read
+
+        loaders = {f"load_{n}": getattr(scene, f"load_{n}") for n in ("rgb", *PER_FRAME)}
+        return dataclasses.replace(scene, **{key: counted(key[5:], load) for key, load in loaders.items() if load is not None})
+
+
+def test_the_default_graph_decodes_each_source_frame_once_per_scene(tmp_path):
+    # one view passes through every stage: before it, this scene decoded each RGB frame 3
+    # times, each depth 4, each instance mask 3 and each dynamic mask 2
+    builder = _CountingBuilder(SyntheticBuilder(tmp_path, scenes=1, num_frames=8, height=48, width=64))
+    stages = default_graph()
+    outcome = run_scene(SceneJob(builder, "synthetic-0000", stages, stage_keys(stages, "source"), str(tmp_path / "out")))
+    assert outcome.failure is None and outcome.ran == [stage.name for stage in stages]
+    per_frame = {(name, i): builder.calls[name, i] for name in ("rgb", *PER_FRAME) for i in range(8)}
+    assert per_frame == dict.fromkeys(per_frame, 1), per_frame  # every frame of every modality read, once
+
+
 def test_instance_masks_count_when_every_curated_frame_is_annotated():
     scene, _ = counted_scene(annotated_frames=[0, 2])
     assert SceneView(scene, {"frame_indices": np.array([0, 2])}).has("instance_mask")
@@ -93,15 +143,15 @@ def test_geometry_is_metric_unless_the_reconstruction_had_no_depth_prior():
     world = build_world(0, 6, 48, 64, 1)
     frames = [world.render(t) for t in range(6)]
     video = SourceScene(id="video", source="test", num_frames=6, height=48, width=64, fps=30.0, load_rgb=lambda t: frames[t]["rgb"])
-    artefacts = CurateStage().run(video, {})
+    artefacts = CurateStage().run(SceneView(video, {}))
     assert SceneView(video, artefacts).geometry_metric  # nothing said otherwise
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        out = ReconstructStage().run(video, artefacts)  # the constant depth model: no scale
+        out = ReconstructStage().run(SceneView(video, artefacts))  # the constant depth model: no scale
     assert out["geometry_sources"]["depth"].startswith("dynamic_ba:depth_prior=constant")
     assert not SceneView(video, {**artefacts, **out}).geometry_metric
     truth = SourceScene(**{**video.__dict__, "K": np.tile(world.K, (6, 1, 1)), "cam2world": world.cam2world, "load_depth": lambda t: frames[t]["depth"]})
-    kept = ReconstructStage().run(truth, artefacts)
+    kept = ReconstructStage().run(SceneView(truth, artefacts))
     assert set(kept) == {"geometry_sources", "geometry_metric"} and SceneView(truth, {**artefacts, **kept}).geometry_metric
 
 

@@ -18,7 +18,7 @@ from dynamicverse.io.validate import validate_dataset
 from dynamicverse.pipeline.cache import stage_keys
 from dynamicverse.pipeline.building import build
 from dynamicverse.pipeline.parts import SceneJob, run_scene
-from dynamicverse.pipeline.artefacts import SOURCE
+from dynamicverse.pipeline.artefacts import SOURCE, SceneView
 from dynamicverse.pipeline.graph import validate_graph
 from dynamicverse.pipeline.stages import AssembleStage, CurateStage, ReconstructStage
 from dynamicverse.synthetic import build_world
@@ -145,10 +145,10 @@ def test_a_source_depth_without_metric_scale_is_the_prior_through_the_given_back
         id="scaled", source="test", num_frames=8, height=64, width=96, fps=30.0, load_rgb=lambda t: frames[t]["rgb"],
         K=np.tile(world.K, (8, 1, 1)), cam2world=world.cam2world, load_depth=lambda t: 3.0 * frames[t]["depth"], depth_is_metric=False,
     )
-    artefacts = CurateStage().run(scene, {})
+    artefacts = CurateStage().run(SceneView(scene, {}))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        out = ReconstructStage().run(scene, artefacts)
+        out = ReconstructStage().run(SceneView(scene, artefacts))
     assert out["depth"].shape == (8, 64, 96) and out["depth"].dtype == np.float32 and out["dynamic_mask"].dtype == bool
     assert out["geometry_sources"]["depth"].startswith("dynamic_ba:depth_prior=source:test") and "masks=none" in out["geometry_sources"]["depth"]
     ratio = np.median(out["depth"][0] / frames[0]["depth"])
@@ -214,8 +214,8 @@ class Leaky(CurateStage):
 
     name = "leaky"
 
-    def run(self, scene, artefacts):
-        return {**super().run(scene, artefacts), "extra": np.zeros(1)}
+    def run(self, view):
+        return {**super().run(view), "extra": np.zeros(1)}
 
 
 def test_a_stage_returning_undeclared_artefacts_fails_the_scene(tmp_path):
@@ -232,7 +232,7 @@ def test_the_writer_turns_semantic_artefacts_into_scene_fields(tmp_path):
     # in the artefact form of docs/pipeline.md, lands in the scene's objects, captions and quality.
     builder = SyntheticBuilder(tmp_path, scenes=1, **SMALL)
     scene = builder.load_scene("synthetic-0000")
-    artefacts = CurateStage().run(scene, {})
+    artefacts = CurateStage().run(SceneView(scene, {}))
     T = len(artefacts["frame_indices"])
     mask = np.zeros((T, scene.height, scene.width), np.uint16)
     mask[:, :10, :10] = 7
@@ -242,7 +242,7 @@ def test_the_writer_turns_semantic_artefacts_into_scene_fields(tmp_path):
         captions={"scene": "a room", "camera": "the camera pans left", "summary": None, "objects": {"7": "a thing"}},
         quality={"score": 4.5, "features": {"blur": 0.2}}, captions_sources={"captions.scene": "template:scene:v1"},
     )
-    info = AssembleStage(inputs=tuple(artefacts) + (SOURCE,)).run(scene, artefacts)["scene"].info
+    info = AssembleStage(inputs=tuple(artefacts) + (SOURCE,)).run(SceneView(scene, artefacts))["scene"].info
     (obj,) = info.objects
     assert (obj.id, obj.category, obj.dynamic, obj.caption, obj.frames) == (7, "unknown", True, "a thing", list(range(T)))
     assert np.array_equal(obj.boxes.size, np.ones((T, 3)))

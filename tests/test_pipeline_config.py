@@ -120,7 +120,7 @@ class Boxes:
 
     name, inputs, outputs, version, num_gpus, cacheable, config = "boxes", (SOURCE, "tracks3d"), ("boxes",), 1, 0, True, None
 
-    def run(self, scene, artefacts):
+    def run(self, view):
         return {}
 
 

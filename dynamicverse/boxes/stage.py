@@ -258,13 +258,12 @@ class BoxesStage(Stage):
     cacheable = True
     config_class: ClassVar[type] = BoxesConfig
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
-        view = SceneView(scene, artefacts)
+    def run(self, view: SceneView) -> dict:
         read_depth, read_mask = view.reader("depth", keep=False), view.reader("instance_mask", keep=False)  # one pass
         objects = [obj.as_dict() for obj in view.objects()]
         if read_depth is None or read_mask is None or not objects:
             return {"boxes": {}}
         K, cam2world = view.cameras()
-        up = world_up(scene, cam2world, self.config.up) if self.config.orientation == "gravity" else None
+        up = world_up(view.scene, cam2world, self.config.up) if self.config.orientation == "gravity" else None
         boxes = measure_boxes(read_depth, read_mask, K, cam2world, objects, self.config, up)
         return {"boxes": boxes, "boxes_sources": {"objects.boxes": PRODUCER}} if boxes else {"boxes": boxes}

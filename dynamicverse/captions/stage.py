@@ -20,7 +20,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from dynamicverse.builders.base import SourceScene
 from dynamicverse.captions.camera import CameraMotionConfig, describe_camera_motion
 from dynamicverse.captions.model import MASK_MODES, ModelCaptioner, resize_longest_side
 from dynamicverse.captions.template import (
@@ -122,14 +121,13 @@ class CaptionsStage(Stage):
         devices = [str(self.config.backend_options.get("device", "")), str(self.config.object_backend_options.get("device", ""))]
         return 1 if any(d.startswith("cuda") for d in devices) else 0
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
+    def run(self, view: SceneView) -> dict:
         cfg = self.config
-        view = SceneView(scene, artefacts)
         fps = view.fps
         K, cam2world = view.cameras()
         objects = view.objects()
         names = object_names([o.as_dict() for o in objects])
-        boxes = artefacts.get("boxes") or {}
+        boxes = view.artefacts.get("boxes") or {}
         motions = {o.id: measure_object(boxes[str(o.id)], cam2world, fps) if str(o.id) in boxes else None for o in objects}
         read_depth = view.reader("depth", keep=False)
         extent = None if read_depth is None else measure_scene_extent(read_depth, K, cam2world)

@@ -22,7 +22,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from dynamicverse.builders.base import SourceScene
 from dynamicverse.filtering.catalog import quality_sources
 from dynamicverse.filtering.features import FEATURE_NAMES, clip_facts, compute_features, load_clip, sample_indices
 from dynamicverse.pipeline.artefacts import EXCLUDED, SOURCE, SceneView, Stage
@@ -115,10 +114,9 @@ class FilterStage(Stage):
             self._judge = get_chat_model(self.config.judge, **self.config.judge_options)
         return self._judge
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
+    def run(self, view: SceneView) -> dict:
         cfg = self.config
         model = self.quality_model()
-        view = SceneView(scene, artefacts)
         K, cam2world = view.cameras()
         clip = load_clip(
             view.num_frames,
@@ -128,7 +126,7 @@ class FilterStage(Stage):
             K=K,
             load_depth=view.reader("depth"),
             load_dynamic_mask=view.reader("dynamic_mask"),
-            K_measured_per_frame=clip_facts(artefacts.get("geometry_sources", {}))["K_measured_per_frame"],
+            K_measured_per_frame=clip_facts(view.artefacts.get("geometry_sources", {}))["K_measured_per_frame"],
             depth_is_metric=view.geometry_metric,
         )
         report = compute_features(clip, cfg.scores)

@@ -28,7 +28,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from dynamicverse.builders.base import SourceScene
 from dynamicverse.errors import ConfigError
 from dynamicverse.pipeline.artefacts import SOURCE, SceneView, Stage
 
@@ -136,12 +135,11 @@ class ObjectsStage(Stage):
     def num_gpus(self) -> float:
         return 1 if self.config.backend == "model" and self.config.device.startswith("cuda") else 0
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
+    def run(self, view: SceneView) -> dict:
         from dynamicverse.models import FlowCache, get_flow_model
         from dynamicverse.objects.keyframes import motion_keyframes
 
-        cfg = self.config
-        view = SceneView(scene, artefacts)
+        cfg, scene = self.config, view.scene
         frames = view.rgb_stack()
         flow = FlowCache(get_flow_model(cfg.flow_model, **cfg.flow_model_options), frames)
         keyframes = motion_keyframes(flow, len(frames), ratio=cfg.keyframe_ratio, min_gap=cfg.keyframe_min_gap, max_count=cfg.max_keyframes)
@@ -215,9 +213,12 @@ def _dynamic_masks(view: SceneView, flow) -> tuple[np.ndarray, str]:
 
 def _source_objects(view: SceneView) -> dict:
     """The source's objects (instance ids the masks hold but the source does not list get
-    category ``"unknown"``); its masks stay where they are (no ``instance_mask`` output)."""
+    category ``"unknown"``); its masks stay where they are (no ``instance_mask`` output).
+
+    The masks read here stay in the view: ``boxes`` and ``write`` read them again (and the
+    ``write`` stage holds them all until it streams them in any case)."""
     listed = {obj.id: obj.as_dict() for obj in view.source_objects()}
-    present, read = set(), view.reader("instance_mask", keep=False)
+    present, read = set(), view.reader("instance_mask")
     for t in range(view.num_frames):
         present.update(int(v) for v in np.unique(read(t)) if v != 0)
     for missing in sorted(present - set(listed)):

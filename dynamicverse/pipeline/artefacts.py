@@ -1,8 +1,11 @@
 """The stage contract (a leaf module): artefact names, the :class:`Stage` base and :class:`SceneView`.
 
-A stage reads a :class:`~dynamicverse.builders.base.SourceScene` and the artefacts of earlier
-stages (a dict: name -> numpy array or small JSON-able value) and returns new artefacts. It
-declares
+A stage reads one scene through a :class:`SceneView`: the
+:class:`~dynamicverse.builders.base.SourceScene` (``view.scene``) and the artefacts of earlier
+stages (``view.artefacts``, a dict: name -> numpy array or small JSON-able value); its
+``run(view)`` returns new artefacts. The runner makes one view per scene and passes it to
+every stage in turn, adding each stage's artefacts to ``view.artefacts``, so what one stage
+decodes (and keeps) the next one reuses. A stage declares
 
 * ``name``: its config section and cache file prefix;
 * ``inputs``: the artefacts it reads, :data:`SOURCE` standing for the source scene itself;
@@ -17,6 +20,13 @@ the source already carries that data and the stage keeps it (``reconstruct`` on 
 metric ground truth): later stages then read it from the source. Stages read through a
 :class:`SceneView`, which makes that choice ("the stage's artefact if one made it, else the
 source's") in one place, for the per-frame arrays, the cameras and the objects.
+
+What a view keeps lasts for the scene: a stage keeps what it (or a later stage) reads again,
+and reads a single pass with ``reader(name, keep=False)``; the ``write`` stage drops each frame
+with :meth:`SceneView.forget` as it streams it. The RGB stack (:meth:`SceneView.rgb_stack`)
+is built once per scene and kept until the scene is written (the ``write`` stage streams the
+frames from it); a stage's per-frame artefact replaces what the view held of the source's
+(the runner calls :meth:`SceneView.release`).
 
 Stage modules import this module and their own domain modules only, never the stage graph
 (:mod:`dynamicverse.pipeline.graph`) or the runner, so importing a stage (or the package that
@@ -77,8 +87,8 @@ class StageLike(Protocol):
     cacheable: bool
     config: Any
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
-        """New artefacts of ``scene``, given those of earlier stages (a subset of ``outputs``)."""
+    def run(self, view: SceneView) -> dict:
+        """New artefacts of the scene ``view.scene``, given ``view.artefacts`` (a subset of ``outputs``)."""
         ...
 
 
@@ -88,7 +98,7 @@ class Stage:
 
     A subclass sets ``name``, ``inputs``, ``outputs``, ``version`` and ``config_class``
     (``num_gpus`` may be a property of the config) and implements :meth:`run`, reading the
-    scene through ``SceneView(scene, artefacts)``.
+    scene through the :class:`SceneView` it is given.
     """
 
     name: ClassVar[str]
@@ -102,8 +112,8 @@ class Stage:
     def __init__(self, config=None) -> None:
         self.config = config if config is not None else self.config_class()
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
-        """New artefacts of ``scene``, given those of earlier stages (a subset of ``outputs``)."""
+    def run(self, view: SceneView) -> dict:
+        """New artefacts of the scene ``view.scene``, given ``view.artefacts`` (a subset of ``outputs``)."""
         raise NotImplementedError
 
 
@@ -129,18 +139,20 @@ class StageObject:
 class SceneView:
     """What a stage reads of one scene: the source scene and the artefacts of earlier stages.
 
+    The runner makes one view per scene and passes it to every stage (``stage.run(view)``).
     Per-frame data is indexed by curated frame ``t`` (``0 .. num_frames - 1``); the source
     frame is ``frame_indices[t]``. For each of :data:`PER_FRAME` the view gives a stage's
     artefact when one produced it, else the source's. What the view decodes it keeps, so a
-    source frame is decoded at most once per view (the arrays are shared: do not modify
-    them); a single pass over the frames reads through ``reader(name, keep=False)`` instead,
-    and a stage streaming the frames drops each one with :meth:`forget`. The view reads
-    ``artefacts`` as it is at each call, so one view can serve stages that run one after another.
+    source frame is decoded at most once per view, that is per scene (the arrays are shared
+    by the stages: do not modify them); a single pass over the frames reads through
+    ``reader(name, keep=False)`` instead, and a stage streaming the frames drops each one
+    with :meth:`forget`. The view reads ``artefacts`` as it is at each call, so the stages
+    that run one after another see each other's artefacts.
 
     Args:
         scene: the source scene.
-        artefacts: the artefacts so far; needs ``frame_indices`` (the ``curate`` stage's)
-            for the per-frame data.
+        artefacts: the artefacts so far (the runner adds each stage's); needs
+            ``frame_indices`` (the ``curate`` stage's) for the per-frame data.
     """
 
     def __init__(self, scene: SourceScene, artefacts: Mapping[str, Any]) -> None:
@@ -242,6 +254,14 @@ class SceneView:
         """Drop the decoded arrays of curated frame ``t`` (a stage streaming the frames keeps memory flat)."""
         for frames in self._frames.values():
             frames.pop(t, None)
+
+    def release(self, *names: str) -> None:
+        """Drop what the view holds of the source's ``names`` (its decoded frames and stacks),
+        decoded again if read. The runner releases each per-frame artefact a stage produces,
+        which replaces the source's from then on."""
+        for name in names:
+            self._frames.pop(name, None)
+            self._stacks.pop(name, None)
 
     def _frame(self, name: str, t: int, keep: bool = True) -> np.ndarray:
         if name in self.artefacts and name != "rgb":

@@ -41,7 +41,7 @@ def validate_graph(stages) -> None:
     available, names = {SOURCE}, set()
     for i, stage in enumerate(stages):
         if not isinstance(stage, StageLike):
-            raise ValueError(f"stage {i} ({stage!r}) lacks part of the Stage protocol (name, inputs, outputs, version, num_gpus, cacheable, config, run)")
+            raise ValueError(f"stage {i} ({stage!r}) lacks part of the Stage protocol (name, inputs, outputs, version, num_gpus, cacheable, config, run(view))")
         if stage.name in names:
             raise ValueError(f"two stages are named {stage.name!r}")
         names.add(stage.name)

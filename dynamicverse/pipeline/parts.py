@@ -4,8 +4,10 @@ written into a part of its own, a complete one-scene dataset under ``OUT/.dynami
 A part is written under a temporary name and renamed when complete, with ``part.json``
 holding the key it was built with (the last stage's cache key), so a build resumed after
 any interruption keeps exactly the parts whose key still matches. :func:`run_scene` is what
-every executor runs (:mod:`dynamicverse.pipeline.executors`); it catches the scene's errors
-and describes them in its :class:`SceneOutcome`.
+every executor runs (:mod:`dynamicverse.pipeline.executors`); it passes one
+:class:`~dynamicverse.pipeline.artefacts.SceneView` of the scene to every stage (so a frame one
+stage decodes and keeps is not decoded again by the next), catches the scene's errors and
+describes them in its :class:`SceneOutcome`.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from dataclasses import dataclass, field
 
 from dynamicverse.io.atomic import write_bytes_atomic
 from dynamicverse.io.records import exclusion_row, failure_row
-from dynamicverse.pipeline.artefacts import EXCLUDED
+from dynamicverse.pipeline.artefacts import EXCLUDED, PER_FRAME, SceneView
 from dynamicverse.pipeline.cache import STATE_DIR, SceneCache
 
 PARTS = "parts"
@@ -66,7 +68,10 @@ class SceneOutcome:
 def run_scene(job: SceneJob, on_stage=None) -> SceneOutcome:
     """Build one scene into its part; failures are caught and described in the outcome.
 
-    ``on_stage(name)`` is called after each stage (for progress in this process).
+    Every stage runs on one :class:`~dynamicverse.pipeline.artefacts.SceneView` of the scene,
+    whose ``artefacts`` gain each stage's outputs (run or loaded from the cache); a per-frame
+    artefact releases what the view held of the source's. ``on_stage(name)`` is called after
+    each stage (for progress in this process).
     """
     outcome = SceneOutcome(job.scene_id)
     current = "load"
@@ -79,12 +84,13 @@ def run_scene(job: SceneJob, on_stage=None) -> SceneOutcome:
             outcome.warnings.extend(f"scene {job.scene_id}: load: {message}" for message in _messages(caught))
             cache = SceneCache(job.out, job.scene_id)
             artefacts: dict = {}
+            view = SceneView(scene, artefacts)
             for stage in job.stages:
                 current, tick, seen = stage.name, time.perf_counter(), len(caught)
                 key = job.keys[stage.name]
                 stored = cache.load(stage.name, key) if stage.cacheable else None
                 if stored is None:
-                    new = stage.run(scene, artefacts)
+                    new = stage.run(view)
                     undeclared = sorted(set(new) - set(stage.outputs))
                     if undeclared:
                         raise ValueError(f"stage {stage.name!r} returned {undeclared}, which are not among its outputs {stage.outputs}")
@@ -99,6 +105,7 @@ def run_scene(job: SceneJob, on_stage=None) -> SceneOutcome:
                     outcome.cached.append(stage.name)
                 outcome.warnings.extend(f"scene {job.scene_id}: {stage.name}: {message}" for message in stage_warnings)
                 artefacts.update(new)
+                view.release(*(name for name in new if name in PER_FRAME))
                 outcome.seconds[stage.name] = time.perf_counter() - tick
                 if on_stage is not None:
                     on_stage(stage.name)

@@ -13,10 +13,12 @@ The graph is ``curate -> reconstruct -> filter -> objects -> boxes -> captions -
 artefact named ``*_sources`` (a dict modality -> producer) into the scene's provenance; the
 other names it turns into scene fields are listed in its docstring.
 
-A new stage is one module (a :class:`~dynamicverse.pipeline.artefacts.Stage` subclass and
-its config dataclass, importing only :mod:`dynamicverse.pipeline.artefacts` and its own domain
-code) plus its config section in :class:`~dynamicverse.pipeline.config.PipelineConfig` and
-its place in :func:`~dynamicverse.pipeline.graph.default_graph`.
+Each stage's ``run(view)`` reads the scene through the one
+:class:`~dynamicverse.pipeline.artefacts.SceneView` the runner makes per scene. A new stage is
+one module (a :class:`~dynamicverse.pipeline.artefacts.Stage` subclass and its config
+dataclass, importing only :mod:`dynamicverse.pipeline.artefacts` and its own domain code)
+plus its config section in :class:`~dynamicverse.pipeline.config.PipelineConfig` and its place
+in :func:`~dynamicverse.pipeline.graph.default_graph`.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from dynamicverse.builders.base import SourceScene
 from dynamicverse.io.writer import DEFAULT_MAX_SHARD_BYTES
 from dynamicverse.pipeline.artefacts import PER_FRAME, SCENE, SOURCE, SceneView, Stage
 from dynamicverse.reconstruction.config import ReconstructionConfig
@@ -70,7 +71,8 @@ class CurateStage(Stage):
     cacheable = True
     config_class: ClassVar[type] = CurateConfig
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
+    def run(self, view: SceneView) -> dict:
+        scene = view.scene
         step = 1 if self.config.fps is None else max(1, round(scene.fps / self.config.fps))
         indices = np.arange(0, scene.num_frames, step, dtype=np.int64)[: self.config.max_frames]
         fps = scene.fps / step
@@ -129,7 +131,8 @@ class ReconstructStage(Stage):
     def num_gpus(self) -> float:
         return 1 if self.config.device.startswith("cuda") else 0
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
+    def run(self, view: SceneView) -> dict:
+        scene = view.scene
         if not scene.needs_reconstruction:
             kept = ("K", "cam2world", "depth") + (("dynamic_mask",) if scene.load_dynamic_mask is not None else ())
             return {"geometry_sources": {name: f"ground_truth:{scene.source}" for name in kept}, "geometry_metric": np.True_}
@@ -137,7 +140,6 @@ class ReconstructStage(Stage):
         from dynamicverse.reconstruction.api import reconstruct
 
         cfg = self.config
-        view = SceneView(scene, artefacts)
         indices = view.frame_indices
         frames = view.rgb_stack()
         metric = True
@@ -230,11 +232,11 @@ class AssembleStage(Stage):
         self.inputs = tuple(inputs)
         self.pipeline_config_hash = pipeline_config_hash
 
-    def run(self, scene: SourceScene, artefacts: dict) -> dict:
+    def run(self, view: SceneView) -> dict:
         from dynamicverse import __version__
         from dynamicverse.schemas import Captions, Frame, Provenance, Quality, Scene, SceneInfo
 
-        view = SceneView(scene, artefacts)
+        scene, artefacts = view.scene, view.artefacts
         T = view.num_frames
         K, cam2world = view.cameras()
         modalities = tuple(name for name in PER_FRAME if view.has(name))
@@ -257,13 +259,14 @@ class AssembleStage(Stage):
             split=scene.split,
             license=scene.license,
             modalities=modalities,
-            objects=_scene_objects(view, artefacts),
+            objects=_scene_objects(view),
             captions=Captions(**{k: captions.get(k) for k in ("scene", "camera", "summary")}),
             quality=Quality(**artefacts.get("quality", {})),
             provenance=Provenance(package_version=__version__, pipeline_config_hash=self.pipeline_config_hash, modality_sources=sources),
         )
         timestamps = view.timestamps
-        # the instance masks are read twice (the objects' frames above, then each frame): kept until streamed
+        # the instance masks are read twice (the objects' frames above, then each frame): kept until
+        # streamed; the RGB comes from the view's stack when a stage built one (kept for this pass)
         readers = {name: view.reader(name, keep=name == "instance_mask") for name in modalities}
 
         def frames():
@@ -281,7 +284,7 @@ class AssembleStage(Stage):
         return {SCENE: Scene(info, frames())}
 
 
-def _scene_objects(view: SceneView, artefacts: dict) -> list:
+def _scene_objects(view: SceneView) -> list:
     """The scene's objects (:meth:`~dynamicverse.pipeline.artefacts.SceneView.objects`), each
     with the curated frames where its id appears in the instance masks, its caption
     (``captions["objects"]``) and its 3D boxes (``boxes``), keyed by the object id as a string."""
@@ -294,8 +297,8 @@ def _scene_objects(view: SceneView, artefacts: dict) -> list:
             for value in np.unique(view.instance_mask(t)).tolist():
                 if value in visible:
                     visible[value].append(t)
-    captions = artefacts.get("captions", {}).get("objects", {})
-    boxes = artefacts.get("boxes", {})
+    captions = view.artefacts.get("captions", {}).get("objects", {})
+    boxes = view.artefacts.get("boxes", {})
     return [
         SceneObject(
             id=obj.id, category=obj.category, frames=visible[obj.id], dynamic=obj.dynamic,
