@@ -124,6 +124,15 @@ class Boxes:
         return {}
 
 
+class OldStyle(CurateStage):
+    """A stage written against the former contract, ``run(scene, artefacts)``."""
+
+    name = "old"
+
+    def run(self, scene, artefacts):  # pragma: no cover - refused before it runs
+        return {}
+
+
 def test_graph_validation_names_the_stage_and_what_is_missing():
     with pytest.raises(ValueError, match=r"stage 'boxes' reads \['tracks3d'\], which neither the source nor an earlier stage"):
         validate_graph([CurateStage(), Boxes(), AssembleStage()])
@@ -135,6 +144,8 @@ def test_graph_validation_names_the_stage_and_what_is_missing():
         validate_graph([CurateStage(), ReconstructStage()])
     with pytest.raises(ValueError, match="lacks part of the Stage protocol"):
         validate_graph([object(), AssembleStage()])
+    with pytest.raises(ValueError, match=r"stage 'old': run takes one argument, the scene's SceneView \(run\(view\)\); got run\(scene, artefacts\)"):
+        validate_graph([OldStyle(), AssembleStage()])
     with pytest.raises(ValueError, match="empty"):
         validate_graph([])
     validate_graph([CurateStage(), ReconstructStage(), AssembleStage(inputs=(SOURCE, "frame_indices", "K"))])

@@ -10,6 +10,7 @@ section in :class:`~dynamicverse.pipeline.config.PipelineConfig`.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 
 from dynamicverse.boxes.stage import BoxesStage
@@ -30,11 +31,12 @@ def pipeline_hash(stages) -> str:
 
 
 def validate_graph(stages) -> None:
-    """Check a stage list: unique names; each input produced by the source or an earlier stage;
-    only the last stage is uncached and it alone produces :data:`~dynamicverse.pipeline.artefacts.SCENE`.
+    """Check a stage list: each stage has the Stage protocol's members and a ``run(view)``; unique
+    names; each input produced by the source or an earlier stage; only the last stage is
+    uncached and it alone produces :data:`~dynamicverse.pipeline.artefacts.SCENE`.
 
     Raises:
-        ValueError: naming the stage and the input that nothing produces.
+        ValueError: naming the stage and what is wrong (e.g. the input that nothing produces).
     """
     if not stages:
         raise ValueError("the stage graph is empty")
@@ -42,6 +44,7 @@ def validate_graph(stages) -> None:
     for i, stage in enumerate(stages):
         if not isinstance(stage, StageLike):
             raise ValueError(f"stage {i} ({stage!r}) lacks part of the Stage protocol (name, inputs, outputs, version, num_gpus, cacheable, config, run(view))")
+        _check_run(stage)
         if stage.name in names:
             raise ValueError(f"two stages are named {stage.name!r}")
         names.add(stage.name)
@@ -52,6 +55,18 @@ def validate_graph(stages) -> None:
         if (SCENE in stage.outputs) != last or stage.cacheable == last:
             raise ValueError(f"stage {stage.name!r}: only the last stage produces {SCENE!r}, and it is the only one not cached")
         available.update(stage.outputs)
+
+
+def _check_run(stage) -> None:
+    """A stage's ``run`` takes one argument, the scene's :class:`~dynamicverse.pipeline.artefacts.SceneView`."""
+    try:
+        signature = inspect.signature(stage.run)
+    except (TypeError, ValueError):  # no signature to read (a builtin): the run itself will tell
+        return
+    try:
+        signature.bind(None)
+    except TypeError:
+        raise ValueError(f"stage {stage.name!r}: run takes one argument, the scene's SceneView (run(view)); got run{signature}") from None
 
 
 def default_graph(config: PipelineConfig | None = None) -> list:
