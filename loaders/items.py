@@ -26,6 +26,7 @@ key                 shape / type         meaning
 
 from __future__ import annotations
 
+import mmap
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -80,6 +81,35 @@ def fields_to_decode(modalities: Sequence[str]) -> tuple[str, ...]:
     return tuple(fields)
 
 
+#: Tensors of at least this many bytes are allocated by :func:`empty_on_huge_pages`.
+HUGE_PAGE_MIN_BYTES = 8 << 20
+
+
+def empty_on_huge_pages(shape: Sequence[int], dtype: torch.dtype) -> torch.Tensor:
+    """An uninitialised CPU tensor, on transparent huge pages where the kernel offers them.
+
+    A fresh item tensor is written once, and at 480 x 854 most of the cost of writing a point
+    map for the first time is the kernel's page faults (about 2 ms of 4 per frame on this
+    machine: one fault per 4 kB page). Anonymous memory advised ``MADV_HUGEPAGE`` faults per
+    2 MB (0.8 ms per frame). The memory is returned to the system when the tensor is freed.
+    Falls back to :func:`torch.empty` for small tensors and where ``madvise`` or huge pages
+    are not available (the tensor is the same either way).
+    """
+    numel = 1
+    for size in shape:
+        numel *= int(size)
+    nbytes = numel * torch.empty((), dtype=dtype).element_size()
+    advice = getattr(mmap, "MADV_HUGEPAGE", None)
+    if nbytes < HUGE_PAGE_MIN_BYTES or advice is None:
+        return torch.empty(tuple(shape), dtype=dtype)
+    try:
+        buffer = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        buffer.madvise(advice)
+    except (OSError, ValueError, AttributeError):
+        return torch.empty(tuple(shape), dtype=dtype)
+    return torch.frombuffer(buffer, dtype=dtype).view(tuple(shape))
+
+
 @dataclass
 class ObjectTable:
     """A scene's objects as dense per-frame arrays, built once per scene."""
@@ -127,7 +157,8 @@ def build_item(
 
     ``pointmap`` is unprojected from the float32 depth with
     :func:`~dynamicverse.geometry.depth_to_pointmap_fast` (the geometry of
-    :func:`~dynamicverse.geometry.depth_to_pointmap`, from the catalog's float64 cameras).
+    :func:`~dynamicverse.geometry.depth_to_pointmap`, from the catalog's float64 cameras) into a
+    tensor from :func:`empty_on_huge_pages`.
     """
     from dynamicverse.geometry import depth_to_pointmap_fast
 
@@ -155,7 +186,8 @@ def build_item(
     if "camera" in modalities:
         item["K"], item["cam2world"] = K_t, c2w_t
     if "pointmap" in modalities:
-        item["pointmap"] = depth_to_pointmap_fast(depth, torch.as_tensor(K), torch.as_tensor(cam2world))
+        out = empty_on_huge_pages((*depth.shape, 3), depth.dtype)
+        item["pointmap"] = depth_to_pointmap_fast(depth, torch.as_tensor(K), torch.as_tensor(cam2world), out=out)
     if "objects" in modalities and objects is not None:
         item["boxes3d"] = torch.from_numpy(objects.boxes[frame_indices])
         item["boxes3d_valid"] = torch.from_numpy(objects.boxes_valid[frame_indices])

@@ -111,8 +111,12 @@ def depth_to_pointmap(
     return points.reshape(*depth.shape[:-2], H, W, 3)
 
 
+#: Values per band of rows in :func:`depth_to_pointmap_fast` (3 x rows x W; 96k floats = 384 kB).
+_BAND_VALUES = 96 * 1024
+
+
 def depth_to_pointmap_fast(
-    depth: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor | None = None
+    depth: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor | None = None, *, out: torch.Tensor | None = None
 ) -> torch.Tensor:
     """:func:`depth_to_pointmap` for loaders: the same points, computed in ``depth``'s dtype
     in a few passes over memory (no autograd through it).
@@ -127,15 +131,17 @@ def depth_to_pointmap_fast(
     So the world ray grid ``R K^-1 [u, v, 1]`` of a frame is one broadcast sum of a row
     ``u a`` (W values per axis) and a column ``v b + c`` (H values), formed per frame from
     ``K`` and ``R`` (computed in float64, then cast), with no per-pixel matrix product and no
-    grid to cache. Each frame is computed in a planar (3, H, W) buffer reused across frames
-    (``d (u a + v b + c) + t`` with ``d`` NaN where invalid, so NaN reaches all three
-    coordinates), then written interleaved into the output once.
+    grid to cache. Each band of rows is computed in a small planar (3, rows, W) buffer that
+    stays in cache (``d (u a + v b + c) + t`` with ``d`` NaN where invalid, so NaN reaches all
+    three coordinates), then written interleaved into the output once.
 
     Args:
         depth: (..., H, W) floating z-depth in metres; 0 (or non-finite) = invalid.
         K: (..., 3, 3) intrinsics in pixels; batch dims broadcast against ``depth``'s.
         cam2world: optional (..., 4, 4) camera-to-world transforms (column vectors, OpenCV
             camera); without it the points are in the camera frame.
+        out: optional contiguous tensor of the result's shape, dtype and device to write into
+            (the loaders pass one allocated on huge pages).
 
     Returns:
         (..., H, W, 3) points in metres in ``depth``'s dtype and device, NaN where the depth
@@ -155,7 +161,15 @@ def depth_to_pointmap_fast(
     shapes = [depth.shape[:-2], K.shape[:-2]] + ([cam2world.shape[:-2]] if cam2world is not None else [])
     batch = torch.broadcast_shapes(*shapes)
     n = math.prod(batch)
-    out = torch.empty(*batch, H, W, 3, dtype=depth.dtype, device=depth.device)
+    shape = (*batch, H, W, 3)
+    if out is None:
+        out = torch.empty(shape, dtype=depth.dtype, device=depth.device)
+    elif tuple(out.shape) != shape or out.dtype != depth.dtype or out.device != depth.device or not out.is_contiguous():
+        raise GeometryError(
+            f"expected a contiguous {depth.dtype} tensor of shape {shape} on {depth.device}, got "
+            f"{out.dtype} {tuple(out.shape)} on {out.device} (contiguous: {out.is_contiguous()})",
+            field="out",
+        )
     if n == 0 or H * W == 0:
         return out
     flat_depth = depth.expand(*batch, H, W).reshape(n, H, W)
@@ -177,23 +191,28 @@ def depth_to_pointmap_fast(
     rows = rays[:, :, 0, None] * u  # (n, 3, W): u a
     cols = rays[:, :, 1, None] * v + rays[:, :, 2, None]  # (n, 3, H): v b + c
     flat_out = out.reshape(n, H, W, 3)
-    planar = torch.empty(3, H, W, dtype=depth.dtype, device=depth.device)
+    # Bands of rows small enough that the planar buffer stays in the core's cache: only the
+    # depth is read from memory and only the output written to it.
+    band = max(1, min(H, _BAND_VALUES // (3 * W)))
+    planar = torch.empty(3, band, W, dtype=depth.dtype, device=depth.device)
     # Invalid depth (<= 0, NaN, -inf) becomes NaN in one thresholding pass; +inf passes it,
     # so a depth holding +inf (or NaN, which hides it from max) takes the masked path.
-    top = flat_depth.max()
-    masked = not bool(torch.isfinite(top))
+    masked = not bool(torch.isfinite(flat_depth.max()))
     for i in range(n):
         frame = flat_depth[i]
         if masked:
             d = torch.where(torch.isfinite(frame) & (frame > 0), frame, torch.full_like(frame, math.nan))
         else:
             d = F.threshold(frame, 0.0, math.nan)
-        torch.add(rows[i, :, None, :], cols[i, :, :, None], out=planar)
-        if t is None:
-            planar.mul_(d)
-        else:
-            torch.addcmul(t[i, :, None, None], planar, d, out=planar)
-        flat_out[i].copy_(planar.permute(1, 2, 0))
+        for top in range(0, H, band):
+            rows_here = min(band, H - top)
+            p = planar[:, :rows_here]
+            torch.add(rows[i, :, None, :], cols[i, :, top : top + rows_here, None], out=p)
+            if t is None:
+                p.mul_(d[top : top + rows_here])
+            else:
+                torch.addcmul(t[i, :, None, None], p, d[top : top + rows_here], out=p)
+            flat_out[i, top : top + rows_here].copy_(p.permute(1, 2, 0))
     return out
 
 
