@@ -1,13 +1,19 @@
 """The loaders' fast unprojection: the geometry of depth_to_pointmap, NaN where it puts NaN."""
 
 import math
+import os
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 import torch
 
 from dynamicverse.errors import GeometryError
 from dynamicverse.geometry import depth_to_pointmap, depth_to_pointmap_fast, so3_exp
 from dynamicverse.loaders import ClipDataset, Crop, HorizontalFlip, Resize
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _poses(n: int, seed: int) -> torch.Tensor:
@@ -127,3 +133,31 @@ def test_transforms_treat_fast_point_maps_as_the_reference(dataset_dir, transfor
     torch.testing.assert_close(out["K"], out_ref["K"])
     torch.testing.assert_close(out["depth"], out_ref["depth"])
 
+
+
+def test_out_and_huge_page_allocation():
+    from dynamicverse.loaders.items import HUGE_PAGE_MIN_BYTES, empty_on_huge_pages
+
+    depth, K, C = _depth(2, 400, 700, seed=5), _intrinsics(2), _poses(2, seed=6)
+    out = empty_on_huge_pages((2, 400, 700, 3), torch.float32)  # 6.7 MB
+    big = empty_on_huge_pages((3, 400, 700, 3), torch.float32)  # 10 MB: on huge pages where offered
+    assert big.nbytes >= HUGE_PAGE_MIN_BYTES > out.nbytes and big.is_contiguous() and big.shape == (3, 400, 700, 3)
+    big.fill_(1.5)
+    assert float(big.sum()) == 1.5 * big.numel()
+    assert depth_to_pointmap_fast(depth, K, C, out=out) is out
+    _assert_same_points(out, depth_to_pointmap(depth.double(), K, C), scale=300)
+    for wrong in (torch.empty(2, 400, 700, 3, dtype=torch.float64), torch.empty(2, 400, 701, 3), torch.empty(2, 400, 3, 700).transpose(-1, -2)):
+        with pytest.raises(GeometryError):
+            depth_to_pointmap_fast(depth, K, C, out=wrong)
+
+
+def test_benchmark_quick_mode_runs():
+    """benchmarks/loader_throughput.py --quick (one small scene, no peers) prints the new rows."""
+    done = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "benchmarks", "loader_throughput.py"), "--quick"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    for row in ("ClipDataset rgb+depth+camera+masks+pointmap", "ClipDataset default modalities", "pointmap cost over"):
+        assert row in done.stdout
+    assert np.isfinite(float(done.stdout.split("ClipDataset default modalities")[1].split()[0]))
