@@ -21,15 +21,15 @@ import warnings
 
 
 def dataset_digest(out: str) -> str:
-    """sha256 over the dataset's shards and catalog files (not the per-scene tables, whose rows
-    carry times, nor the build's working folders)."""
+    """sha256 over the dataset's shards, catalog parts and snapshots (not the per-scene tables,
+    whose rows carry times, nor the build's working folders)."""
     from dynamicverse.io.records import EXCLUSIONS, FAILURES
+    from dynamicverse.io.snapshot import dataset_entries
 
     h = hashlib.sha256()
-    for name in sorted(os.listdir(out)):
-        path = os.path.join(out, name)
-        if os.path.isfile(path) and name.endswith((".tar", ".parquet")) and name not in (FAILURES, EXCLUSIONS):
-            with open(path, "rb") as f:
+    for name in dataset_entries(out):
+        if name not in (FAILURES, EXCLUSIONS):
+            with open(os.path.join(out, name), "rb") as f:
                 h.update(name.encode() + f.read())
     return h.hexdigest()
 

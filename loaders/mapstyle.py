@@ -12,7 +12,9 @@ read), so a clip costs its decoding and little else.
 from __future__ import annotations
 
 import itertools
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch.utils.data
@@ -38,19 +40,29 @@ class CatalogView:
     def __init__(self, source, modalities: Iterable[str] | None = None, transform: Callable | None = None) -> None:
         self.dataset = as_dataset(source, review=True)
         self.scene_ids = self.dataset.scene_ids
-        self.infos = {s: self.dataset.scene_info(s) for s in self.scene_ids}
-        self.modalities = resolve_modalities(modalities, list(self.infos.values()))
+        #: (S,) number of frames of each scene, in :attr:`scene_ids` order (from the catalog's light columns)
+        self.lengths = self.dataset.light_scenes["num_frames"].to_numpy().astype(np.int64)
+        self.modalities = resolve_modalities(modalities, _distinct_modalities(self.dataset, self.scene_ids))
         self.fields = fields_to_decode(self.modalities)
         self.transform = transform
-        self._object_tables: dict[str, ObjectTable] = {}
+        self._scenes: OrderedDict[str, tuple] = OrderedDict()
 
-    def _objects(self, scene_id: str) -> ObjectTable | None:
-        if "objects" not in self.modalities:
-            return None
-        table = self._object_tables.get(scene_id)
-        if table is None:
-            table = self._object_tables[scene_id] = ObjectTable.from_info(self.infos[scene_id])
-        return table
+    def _scene(self, scene_id: str) -> tuple:
+        """``(SceneInfo, ObjectTable or None)`` of a scene, read when first asked for; the most
+        recent :data:`SCENE_CACHE` are kept (a worker's memory stays bounded over an epoch)."""
+        cached = self._scenes.get(scene_id)
+        if cached is None:
+            info = self.dataset.scene_info(scene_id)
+            cached = self._scenes[scene_id] = (info, ObjectTable.from_info(info) if "objects" in self.modalities else None)
+            if len(self._scenes) > SCENE_CACHE:
+                self._scenes.popitem(last=False)
+        else:
+            self._scenes.move_to_end(scene_id)
+        return cached
+
+    def info(self, scene_id: str):
+        """The scene's (reviewed) :class:`~dynamicverse.schemas.SceneInfo` (see :meth:`_scene`)."""
+        return self._scene(scene_id)[0]
 
     def rows(self, scene_id: str, frame_indices: np.ndarray) -> np.ndarray:
         """``frames`` table rows of the given frames of a scene."""
@@ -60,8 +72,8 @@ class CatalogView:
         """The (transformed) item of ``frame_indices`` from their decoded, served members
         (:meth:`~dynamicverse.io.reader.Dataset.read_frames`)."""
         K, cam2world, timestamp = self.dataset.camera(self.rows(scene_id, frame_indices))
-        info = self.infos[scene_id]
-        item = build_item(info, self._objects(scene_id), frame_indices, decoded, K, cam2world, timestamp, self.modalities)
+        info, objects = self._scene(scene_id)
+        item = build_item(info, objects, frame_indices, decoded, K, cam2world, timestamp, self.modalities)
         return self.transform(item) if self.transform is not None else item
 
     def read(self, scene_id: str, frame_indices: np.ndarray) -> dict:
@@ -111,6 +123,66 @@ def selected_frames(view, shards: tuple[str, ...] | None) -> dict[str, np.ndarra
     return {sid: inside[np.asarray(view.dataset.frame_rows(sid))] for sid in view.scene_ids}
 
 
+class _SceneModalities(NamedTuple):
+    """What :func:`~dynamicverse.loaders.items.resolve_modalities` needs of a scene."""
+
+    id: str
+    modalities: tuple[str, ...]
+
+
+def _distinct_modalities(dataset, scene_ids: Sequence[str]) -> list[_SceneModalities]:
+    """One scene (the first) of each distinct set of modalities of the dataset's scenes: what
+    every scene has is what these have, and an error can still name a scene that lacks one."""
+    import pyarrow.compute as pc
+
+    joined = pc.binary_join(dataset.light_scenes["modalities"], ",").to_numpy(zero_copy_only=False)
+    if not len(joined):
+        return []
+    distinct, first = np.unique(joined.astype(str), return_index=True)
+    return [_SceneModalities(scene_ids[i], tuple(m.split(",")) if m else ()) for m, i in sorted(zip(distinct, first), key=lambda x: x[1])]
+
+
+#: Scenes a :class:`CatalogView` keeps read (infos and object tables of the most recent ones).
+SCENE_CACHE = 64
+
+
+class ClipIndex:
+    """Clips ``(scene_id, start)`` as two int32 arrays (no Python object per clip), in scene order.
+
+    Args:
+        scene_ids: the scenes.
+        scene: (N,) position in ``scene_ids`` of each clip's scene.
+        start: (N,) first frame of each clip.
+    """
+
+    def __init__(self, scene_ids: Sequence[str], scene: np.ndarray, start: np.ndarray) -> None:
+        self.scene_ids, self.scene, self.start = scene_ids, scene, start
+
+    @classmethod
+    def of_lengths(cls, scene_ids: Sequence[str], lengths: np.ndarray, clip_len: int, stride: int, frame_step: int) -> "ClipIndex":
+        """Every clip of ``clip_len`` frames ``frame_step`` apart, starting every ``stride`` frames,
+        of scenes of ``lengths`` frames (never past a scene's end)."""
+        span = (clip_len - 1) * frame_step + 1
+        counts = np.maximum(0, (np.asarray(lengths, np.int64) - span) // stride + 1)
+        scene = np.repeat(np.arange(len(counts), dtype=np.int32), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        start = ((np.arange(int(counts.sum()), dtype=np.int64) - first) * stride).astype(np.int32)
+        return cls(scene_ids, scene, start)
+
+    def __len__(self) -> int:
+        return len(self.scene)
+
+    def __getitem__(self, index: int) -> tuple[str, int]:
+        return self.scene_ids[int(self.scene[index])], int(self.start[index])
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def keep(self, mask: np.ndarray) -> "ClipIndex":
+        """The clips where ``mask`` (N,) bool is true."""
+        return ClipIndex(self.scene_ids, self.scene[mask], self.start[mask])
+
+
 class ClipDataset(torch.utils.data.Dataset):
     """Clips of ``clip_len`` frames, ``frame_step`` apart, starting every ``stride`` frames.
 
@@ -156,9 +228,9 @@ class ClipDataset(torch.utils.data.Dataset):
         self.clip_len, self.frame_step = clip_len, frame_step
         self.stride = clip_len if stride is None else stride
         self.samples_per_epoch, self.seed, self.epoch = samples_per_epoch, seed, 0
-        per_dataset = [self._dataset_clips(src, view) for src, view in zip(self.sources, self.views)]
-        #: every dataset's clips ``(scene_id, start)``, one after the other (index space of the draw)
-        self.clips = [clip for clips in per_dataset for clip in clips]
+        #: each dataset's clips (:class:`ClipIndex`); their concatenation is the index space of the draw
+        self.indexes = [self._dataset_clips(src, view) for src, view in zip(self.sources, self.views)]
+        per_dataset = self.indexes
         self._starts = np.cumsum([0] + [len(c) for c in per_dataset])
         self._shares: list = []
         self._order: np.ndarray | None = None
@@ -169,14 +241,19 @@ class ClipDataset(torch.utils.data.Dataset):
             mix.report(self._shares)
             self.set_epoch(0)
 
-    def _dataset_clips(self, src, view) -> list[tuple[str, int]]:
-        scenes = [(s, info.num_frames) for s, info in view.infos.items()]
-        clips = clip_index(scenes, self.clip_len, self.stride, self.frame_step)
+    def _dataset_clips(self, src, view) -> ClipIndex:
+        clips = ClipIndex.of_lengths(view.scene_ids, view.lengths, self.clip_len, self.stride, self.frame_step)
         inside = selected_frames(view, src.shards)
         if inside is None:
             return clips
         offsets = self.frame_step * np.arange(self.clip_len)
-        return [(sid, start) for sid, start in clips if inside[sid][start + offsets].all()]
+        return clips.keep(np.array([inside[sid][start + offsets].all() for sid, start in clips], dtype=bool))
+
+    @property
+    def clips(self) -> list[tuple[str, int]]:
+        """Every dataset's clips ``(scene_id, start)``, one after the other, as a list (built on
+        each call: a large dataset's loader keeps them as arrays, :attr:`indexes`)."""
+        return [clip for index in self.indexes for clip in index]
 
     def set_epoch(self, epoch: int) -> None:
         """Draw epoch ``epoch`` of a mix or of ``samples_per_epoch`` (module docstring of
@@ -212,16 +289,16 @@ class ClipDataset(torch.utils.data.Dataset):
         self.set_epoch(state["epoch"])
 
     def __len__(self) -> int:
-        return len(self.clips) if self._order is None else len(self._order)
+        return int(self._starts[-1]) if self._order is None else len(self._order)
 
     def clip(self, index: int) -> tuple[int, str, int]:
         """``(dataset, scene_id, start)`` of item ``index``: the dataset's position in
         :attr:`sources` and the clip."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} items")
-        flat = int(index if self._order is None else self._order[index])
-        dataset = int(np.searchsorted(self._starts, flat % len(self.clips), side="right") - 1)
-        return (dataset, *self.clips[flat])
+        flat = int(index if self._order is None else self._order[index]) % int(self._starts[-1])
+        dataset = int(np.searchsorted(self._starts, flat, side="right") - 1)
+        return (dataset, *self.indexes[dataset][flat - int(self._starts[dataset])])
 
     def __getitem__(self, index: int) -> dict:
         dataset, scene_id, start = self.clip(index)
@@ -229,12 +306,6 @@ class ClipDataset(torch.utils.data.Dataset):
         if self.mixed:
             item["dataset"] = self.sources[dataset].name
         return item
-
-
-def clip_index(scenes: Iterable[tuple[str, int]], clip_len: int, stride: int, frame_step: int) -> list[tuple[str, int]]:
-    """``(scene_id, start_frame)`` of every clip, in scene order, for scenes of given lengths."""
-    span = (clip_len - 1) * frame_step + 1
-    return [(sid, start) for sid, n in scenes for start in range(0, n - span + 1, stride)]
 
 
 class FrameDataset(ClipDataset):
@@ -288,5 +359,5 @@ class SceneDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict:
         scene_id = self.view.scene_ids[index]
-        frames = np.arange(0, self.view.infos[scene_id].num_frames, self.frame_step)
+        frames = np.arange(0, self.view.info(scene_id).num_frames, self.frame_step)
         return self.view.read(scene_id, frames[: self.max_frames])

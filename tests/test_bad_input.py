@@ -86,12 +86,26 @@ def test_missing_shard_file(ds_dir):
     assert "shard listed in the manifest is missing" in str(validate_dataset(str(ds_dir)).problems[0])
 
 
-@pytest.mark.parametrize("name", ["_catalog/frames-000000.arrow", "_catalog/scenes-000001.parquet"])
-def test_missing_catalog_part(ds_dir, name):
-    (ds_dir / name).unlink()
+def test_missing_scenes_part(ds_dir):
+    (ds_dir / "_catalog" / "scenes-000001.parquet").unlink()
     with pytest.raises(CatalogError, match="catalog part is missing") as info:
         open_dataset(ds_dir)
-    assert info.value.file.endswith(name)
+    assert info.value.file.endswith("scenes-000001.parquet")
+
+
+@pytest.mark.parametrize("damage", ["missing", "changed"])
+def test_a_damaged_frames_part_is_reported_with_its_file_and_scene_when_read(ds_dir, damage):
+    part = ds_dir / "_catalog" / "frames-000000.arrow"
+    if damage == "missing":
+        part.unlink()
+    else:
+        part.write_bytes(part.read_bytes()[:-8] + b"\0" * 8)
+    ds = open_dataset(ds_dir)  # frames parts are read when first used
+    with pytest.raises(CatalogError, match="catalog part is missing" if damage == "missing" else "sha256 does not match") as info:
+        ds.scene("beta")[1]
+    assert info.value.file.endswith("frames-000000.arrow") and (info.value.scene, info.value.frame) == ("beta", 1)
+    problems = validate_dataset(str(ds_dir)).problems
+    assert problems and problems[0].file == "frames-000000.arrow"
 
 
 def test_no_committed_snapshot(ds_dir):

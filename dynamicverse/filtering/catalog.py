@@ -119,7 +119,7 @@ def write_quality(path: str | os.PathLike, updates: dict[str, tuple[float | None
 
         def with_scenes(snapshot: dict, version: int) -> dict:
             name = layout.scenes_part_name(version)
-            write_parquet_atomic(pa.Table.from_pylist(rows, schema=SCENES_SCHEMA), os.path.join(root, name))
+            write_parquet_atomic(pa.Table.from_pylist(rows, schema=SCENES_SCHEMA), os.path.join(root, name), row_group_size=layout.SCENES_ROW_GROUP)
             snapshot["catalog"]["scenes"] = [{"name": name, "rows": len(rows), "sha256": sha256_of(os.path.join(root, name))}]
             return snapshot
 

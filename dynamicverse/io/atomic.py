@@ -39,13 +39,14 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> str:
     return path
 
 
-def write_parquet_atomic(table, path: str) -> None:
-    """Write a pyarrow table as Parquet via a temporary file and an atomic rename."""
+def write_parquet_atomic(table, path: str, *, row_group_size: int | None = None) -> None:
+    """Write a pyarrow table as Parquet via a temporary file and an atomic rename
+    (``row_group_size``: rows per row group, the unit a reader decodes to get one row)."""
     import pyarrow.parquet as pq
 
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = tmp_name(path)
-    pq.write_table(table, tmp, compression="zstd")
+    pq.write_table(table, tmp, compression="zstd", row_group_size=row_group_size)
     publish(tmp, path)
 
 

@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 import functools
-import hashlib
 import os
 from collections.abc import Mapping, Sequence
 
@@ -17,6 +16,7 @@ import numpy as np
 from dynamicverse.errors import CatalogError, DynamicVerseError, SchemaError, ShardError
 from dynamicverse.io import codecs, fs, layout
 from dynamicverse.io import snapshot as snapshots
+from dynamicverse.io.catalog import FrameParts, SceneParts
 from dynamicverse.io.review import hide_objects, read_review
 from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, Frame, SceneInfo, check_readable
 
@@ -58,42 +58,15 @@ def open_dataset(path_or_url: str | os.PathLike, *, review: bool = True, version
     manifest = snapshots.read_snapshot(root, version)
     check_readable(manifest.get("schema_version", "?"), file=fs.join(root, layout.MANIFEST))
     catalog = manifest["catalog"]
-    scenes = _concat([_read_part(root, part) for part in catalog["scenes"]], SCENES_SCHEMA)
-    frames = _concat([_read_part(root, part) for part in catalog["frames"]], FRAMES_SCHEMA)
+    scenes = SceneParts(root, catalog["scenes"], SCENES_SCHEMA)
+    frames = FrameParts(root, catalog["frames"], FRAMES_SCHEMA)
+    if frames.num_rows != int(scenes.num_frames.sum()):
+        raise CatalogError(f"the scenes have {int(scenes.num_frames.sum())} frames, the frames catalog {frames.num_rows} rows",
+                           file=fs.join(root, layout.MANIFEST), field="num_frames")
     dataset = Dataset(root, manifest, scenes, frames)
     if review:
         dataset.review = read_review(dataset)
     return dataset
-
-
-def _read_part(root: str, part: dict):
-    """One catalog part (Parquet, or an Arrow IPC file) as a pyarrow Table, its sha256 checked."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    path = fs.join(root, part["name"])
-    try:
-        data = fs.read_bytes(path)
-    except FileNotFoundError:
-        raise CatalogError("catalog part is missing", file=path) from None
-    if part.get("sha256") != hashlib.sha256(data).hexdigest():
-        raise CatalogError(f"sha256 does not match the manifest (expected {part.get('sha256')})", file=path)
-    try:
-        if part["name"].endswith(".arrow"):
-            return pa.ipc.open_file(pa.BufferReader(data)).read_all()
-        return pq.read_table(pa.BufferReader(data))
-    except pa.ArrowException as err:
-        raise CatalogError(f"not a readable {'Arrow IPC' if part['name'].endswith('.arrow') else 'Parquet'} file: {err}", file=path) from None
-
-
-def _concat(parts: list, schema):
-    """Catalog parts as one table of ``schema`` (an empty one when there is none)."""
-    import pyarrow as pa
-
-    parts = [part if part.schema.equals(schema) else part.cast(schema) for part in parts]
-    if not parts:
-        return schema.empty_table()
-    return pa.concat_tables(parts) if len(parts) > 1 else parts[0]
 
 
 def as_dataset(source: "str | os.PathLike | Dataset", *, review: bool) -> "Dataset":
@@ -110,64 +83,114 @@ def as_dataset(source: "str | os.PathLike | Dataset", *, review: bool) -> "Datas
 
 
 class Dataset:
-    """A dataset's catalog with lazy access to its frames.
+    """A dataset's catalog with lazy access to its frames: a view of some of its scenes.
+
+    Opening reads the snapshot and the light columns of the scenes (:mod:`dynamicverse.io.catalog`);
+    a scene's full row and the frames catalog parts are read when first used, so opening,
+    filtering and building a loader cost what they touch, not the dataset's size.
 
     Attributes:
         root: the directory or URL.
         manifest: the snapshot of the version opened (the committed record that
             ``manifest.json`` copies): versions, shards, catalog parts with their sha256.
-        scenes: ``scenes.parquet`` as a pyarrow Table (one row per scene), as stored.
-        frames: the frames catalog (every frames part, in shard order) as a pyarrow Table (one row per frame of those scenes).
         review: the active :class:`~dynamicverse.io.review.Review`, or ``None``. With one,
             :meth:`scene_info`, :meth:`scene`, :meth:`filter`, :meth:`read_frames` and the
-            loaders serve the reviewed dataset (:attr:`served_scenes`); ``scenes`` and
+            loaders serve the reviewed dataset (:attr:`served_scenes`); :attr:`scenes` and
             :meth:`read_field` give what is stored.
     """
 
-    def __init__(self, root: str, manifest: dict, scenes, frames, review=None) -> None:
+    def __init__(self, root: str, manifest: dict, scenes: SceneParts, frames: FrameParts, review=None, selection=None) -> None:
         self.root = root
         self.manifest = manifest
-        self.scenes = scenes
-        self.frames = frames
         self.review = review
+        self._scene_parts = scenes
+        self._frame_parts = frames
+        #: positions (catalog order) of the scenes of this view
+        self._selection = np.arange(len(scenes.num_frames), dtype=np.int64) if selection is None else np.asarray(selection, np.int64)
+        counts = scenes.num_frames[self._selection]
+        #: first row of each selected scene in this view's frames numbering, then the number of rows
+        self._view_starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         self._reader = fs.RangeReader()
-        self._index = _FrameIndex(frames)
 
     def __repr__(self) -> str:
-        return f"Dataset({self.root!r}, scenes={len(self)}, frames={self.frames.num_rows})"
+        return f"Dataset({self.root!r}, scenes={len(self)}, frames={self.num_frames})"
 
     def __len__(self) -> int:
-        return self.scenes.num_rows
+        return len(self._selection)
 
     @property
+    def num_frames(self) -> int:
+        """Frames of the scenes of this view."""
+        return int(self._view_starts[-1])
+
+    @functools.cached_property
     def scene_ids(self) -> list[str]:
         """Scene ids in catalog order."""
-        return self.scenes.column("scene_id").to_pylist()
+        return self.light_scenes.column("scene_id").to_pylist()
+
+    @functools.cached_property
+    def light_scenes(self):
+        """The scenes of this view, as stored, without their heavy columns (objects, provenance):
+        what opening reads. One row per scene."""
+        light = self._scene_parts.light
+        return light if len(self._selection) == light.num_rows else light.take(self._selection)
+
+    @functools.cached_property
+    def scenes(self):
+        """The scenes of this view as stored, every column (a pyarrow Table; reads the heavy
+        columns of the whole scenes catalog: for large datasets use :meth:`scene_info`)."""
+        full = self._scene_parts.full_table()
+        return full if len(self._selection) == full.num_rows else full.take(self._selection)
+
+    @functools.cached_property
+    def frames(self):
+        """The frames catalog rows of this view's scenes, in :meth:`frame_rows` numbering (a
+        pyarrow Table; materialises them: for large datasets use :meth:`camera` and :meth:`read_frames`)."""
+        starts = self._scene_parts.frame_starts[self._selection]
+        counts = self._scene_parts.num_frames[self._selection]
+        return self._frame_parts.take([(a, a + n) for a, n in _runs(starts, counts)])
 
     @functools.cached_property
     def _row_of_scene(self) -> dict[str, int]:
+        """Scene id -> its position in this view (built on first use: ~0.3 us a scene)."""
         return {sid: i for i, sid in enumerate(self.scene_ids)}
 
     @functools.cached_property
     def served_scenes(self):
-        """``scenes`` with the review applied (same rows, same order); ``scenes`` itself without one."""
+        """:attr:`light_scenes` with the review applied (same rows, same order); the stored ones without one."""
         import pyarrow as pa
 
         from dynamicverse.schemas.arrow import scene_info_to_row
 
+        table = self.light_scenes
         touched = set() if self.review is None else self.review.scenes()
         reviewed = [i for i, sid in enumerate(self.scene_ids) if sid in touched]
         if not reviewed:
-            return self.scenes
+            return table
         rows = [scene_info_to_row(self.scene_info(self.scene_ids[i])) for i in reviewed]
-        replaced = pa.Table.from_pylist(rows, schema=self.scenes.schema)
-        order = np.arange(self.scenes.num_rows)
-        order[reviewed] = self.scenes.num_rows + np.arange(len(reviewed))
-        return pa.concat_tables([self.scenes, replaced]).take(order)
+        replaced = pa.Table.from_pylist(rows, schema=self._scene_parts.schema).select(table.column_names)
+        order = np.arange(table.num_rows)
+        order[reviewed] = table.num_rows + np.arange(len(reviewed))
+        return pa.concat_tables([table, replaced]).take(order)
 
     def hidden_objects(self, scene_id: str) -> frozenset[int]:
         """Ids of the scene's objects whose masks the review rejected: served instance masks read 0 there."""
         return frozenset() if self.review is None else self.review.hidden_objects(scene_id)
+
+    def verify_catalog(self) -> list[CatalogError]:
+        """Read every catalog part of the version (checking each one's sha256 and row count), as
+        :func:`~dynamicverse.io.validate.validate_dataset` does; returns the errors, one per bad part."""
+        errors = []
+        for part in range(len(self._frame_parts.parts)):
+            try:
+                self._frame_parts.table(part)
+            except CatalogError as err:
+                errors.append(err)
+        try:
+            self._scene_parts.full_table()
+        except CatalogError as err:
+            errors.append(err)
+        return errors
 
     # -- selection ----------------------------------------------------------------------
 
@@ -185,13 +208,15 @@ class Dataset:
         """The scenes matching all given conditions, as a new :class:`Dataset` view.
 
         Args:
-            expression: a ``pyarrow.compute.Expression`` over ``scenes.parquet`` columns,
-                e.g. ``pc.field("fps") >= 24``.
+            expression: a ``pyarrow.compute.Expression`` over the scenes catalog's columns,
+                e.g. ``pc.field("fps") >= 24`` (one naming ``objects`` or ``provenance`` reads
+                those heavy columns of every scene).
             source, split: exact match of the column.
             category: scenes with at least one object of this category.
             min_frames: scenes with at least this many frames.
             min_quality: scenes with a quality score >= this (unscored scenes are excluded).
-            text: case-insensitive substring of any caption (scene, camera, summary, object).
+            text: case-insensitive substring of any caption (scene, camera, summary, object;
+                object captions are in the heavy ``objects`` column, read for this).
 
         Conditions see the reviewed catalog (:attr:`served_scenes`).
         """
@@ -201,7 +226,11 @@ class Dataset:
         table = self.served_scenes
         mask = pa.array(np.ones(table.num_rows, dtype=bool))
         if expression is not None:
-            mask = pc.and_(mask, _evaluate(table, expression))
+            try:
+                hits = _evaluate(table, expression)
+            except (pa.ArrowInvalid, KeyError):
+                hits = _evaluate(self._served_full_scenes(), expression)
+            mask = pc.and_(mask, hits)
         if source is not None:
             mask = pc.and_(mask, pc.equal(table["source"], source))
         if split is not None:
@@ -214,10 +243,19 @@ class Dataset:
         if category is not None:
             mask = pc.and_(mask, _any_in_list(table["categories"], lambda flat: pc.equal(flat, category)))
         if text is not None:
-            mask = pc.and_(mask, _caption_match(table, text))
-        scenes = self.scenes.filter(mask)
-        keep = pc.is_in(self.frames["scene_id"], value_set=scenes["scene_id"])
-        return Dataset(self.root, self.manifest, scenes, self.frames.filter(keep), self.review)
+            mask = pc.and_(mask, _caption_match(self._served_full_scenes(), text))
+        keep = np.asarray(mask.to_numpy(zero_copy_only=False), dtype=bool)
+        return Dataset(self.root, self.manifest, self._scene_parts, self._frame_parts, self.review, self._selection[keep])
+
+    def _served_full_scenes(self):
+        """Every column of this view's scenes, with the review applied."""
+        import pyarrow as pa
+
+        from dynamicverse.schemas.arrow import scene_info_to_row
+
+        if self.review is None or not self.review.scenes():
+            return self.scenes
+        return pa.Table.from_pylist([scene_info_to_row(self.scene_info(sid)) for sid in self.scene_ids], schema=self.scenes.schema)
 
     # -- scenes and frames --------------------------------------------------------------
 
@@ -229,7 +267,7 @@ class Dataset:
         if row is None:
             raise KeyError(f"no scene {scene_id!r} in {self.root}")
         try:
-            info = scene_info_from_row(self.scenes.slice(row, 1).to_pylist()[0])
+            info = scene_info_from_row(self._scene_parts.full_row(int(self._selection[row])))
         except SchemaError as err:
             raise err.with_context(file=fs.join(self.root, layout.MANIFEST), scene=scene_id)
         return info if self.review is None else self.review.apply(info)
@@ -239,8 +277,20 @@ class Dataset:
         return SceneHandle(self, self.scene_info(scene_id))
 
     def frame_rows(self, scene_id: str) -> range:
-        """Row numbers of ``frames`` holding the scene's frames, in frame order."""
-        return self._index.rows(scene_id)
+        """Row numbers (of :attr:`frames`, and of :meth:`camera` / :meth:`read_field`) holding the
+        scene's frames, in frame order."""
+        row = self._row_of_scene.get(scene_id)
+        if row is None:
+            raise KeyError(f"no frames of scene {scene_id!r} in the catalog")
+        return range(int(self._view_starts[row]), int(self._view_starts[row + 1]))
+
+    def _catalog_rows(self, rows) -> np.ndarray:
+        """Rows of the version's whole frames catalog of rows in :meth:`frame_rows` numbering."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.size and (rows.min() < 0 or rows.max() >= self.num_frames):
+            raise IndexError(f"frame rows must be in [0, {self.num_frames}), got {rows.min()}..{rows.max()}")
+        scene = np.searchsorted(self._view_starts, rows, side="right") - 1
+        return self._scene_parts.frame_starts[self._selection[scene]] + (rows - self._view_starts[scene])
 
     def read_frames(
         self,
@@ -283,7 +333,7 @@ class Dataset:
         rows = {i: frame_rows[i] for i in positions}
         if members is None:
             members = self._read_members(rows, fields)
-        size = self._size_of_scene[scene_id]
+        size = self._size_of_scene(scene_id)
         decoded = {f: {i: self._decode(rows[i], f, members[(i, f)], size) for i in rows} for f in fields}
         hidden = self.hidden_objects(scene_id)
         if hidden and "instance_mask" in decoded:
@@ -297,27 +347,43 @@ class Dataset:
         """
         return self._decode(row, field, self._read_member(row, field), size_hw)
 
-    @functools.cached_property
-    def _size_of_scene(self) -> dict[str, tuple[int, int]]:
-        """``(height, width)`` of each scene, from ``scenes``."""
-        heights, widths = self.scenes["height"].to_pylist(), self.scenes["width"].to_pylist()
-        return {sid: (h, w) for sid, h, w in zip(self.scene_ids, heights, widths)}
+    def _size_of_scene(self, scene_id: str) -> tuple[int, int]:
+        """``(height, width)`` of a scene, from the light columns."""
+        row = self._row_of_scene[scene_id]
+        return self.light_scenes["height"][row].as_py(), self.light_scenes["width"][row].as_py()
+
+    def _frame_member(self, row: int, field: str) -> tuple[str, int, int, str, int]:
+        """:meth:`FrameParts.member` of a row of this view; a frames part that cannot be read is
+        reported with its file and the scene whose frame was asked for."""
+        try:
+            return self._frame_parts.member(int(self._catalog_rows([row])[0]), field)
+        except CatalogError as err:
+            raise self._located(err, row, field)
+
+    def _located(self, err: CatalogError, row: int, field: str | None = None) -> CatalogError:
+        """``err`` naming the scene and frame of row ``row`` of this view."""
+        scene = int(np.searchsorted(self._view_starts, row, side="right") - 1)
+        return err.with_context(scene=self.scene_ids[scene], frame=int(row) - int(self._view_starts[scene]), field=field)
 
     def _member_location(self, row: int, field: str) -> tuple[str, int, int]:
         """``(shard path, offset, size)`` of a member; :class:`ShardError` if the frame has none."""
-        idx = self._index
-        offset, size = int(idx.offsets[field][row]), int(idx.sizes[field][row])
+        shard, offset, size, scene_id, frame = self._frame_member(row, field)
         if offset < 0:
-            raise ShardError(f"this frame has no {field!r} member", scene=idx.scene_ids[row], frame=int(idx.frame_index[row]),
-                             field=field)
-        return fs.join(self.root, idx.shard_names[idx.shard_codes[row]]), offset, size
+            raise ShardError(f"this frame has no {field!r} member", scene=scene_id, frame=frame, field=field)
+        return fs.join(self.root, shard), offset, size
+
+    def _where(self, row: int) -> tuple[str, str, int]:
+        """``(shard path, scene id, frame index)`` of a frame, for error messages."""
+        shard, _, _, scene_id, frame = self._frame_member(row, "rgb")
+        return fs.join(self.root, shard), scene_id, frame
 
     def _read_member(self, row: int, field: str) -> bytes:
         path, offset, size = self._member_location(row, field)
         try:
             return self._reader.read(path, offset, size)
         except DynamicVerseError as err:
-            raise err.with_context(file=path, scene=self._index.scene_ids[row], frame=int(self._index.frame_index[row]), field=field)
+            _, scene_id, frame = self._where(row)
+            raise err.with_context(file=path, scene=scene_id, frame=frame, field=field)
 
     def _read_members(self, rows: Mapping[int, int], fields: Sequence[str]) -> dict[tuple[int, str], bytes]:
         """The stored bytes of ``fields`` of the frames at ``rows`` (frame index -> ``frames`` row),
@@ -351,20 +417,23 @@ class Dataset:
 
     def _decode(self, row: int, field: str, data: bytes, size_hw: tuple[int, int] | None):
         """Decode a member's bytes, checking an image's size; errors name shard, scene, frame and field."""
-        idx = self._index
         try:
             value = codecs.DECODERS[field](data)
             if size_hw is not None and field != "camera" and value.shape[:2] != size_hw:
                 raise ShardError(f"expected an image of size (H, W) = {size_hw}, got {value.shape[:2]}", field=field)
         except DynamicVerseError as err:
-            path = fs.join(self.root, idx.shard_names[idx.shard_codes[row]])
-            raise err.with_context(file=path, scene=idx.scene_ids[row], frame=int(idx.frame_index[row]), field=field)
+            path, scene_id, frame = self._where(row)
+            raise err.with_context(file=path, scene=scene_id, frame=frame, field=field)
         return value
 
     def camera(self, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(K (N,3,3), cam2world (N,4,4), timestamp (N,))`` float64 of ``frames`` rows, from the catalog."""
-        idx = self._index
-        return idx.K[rows], idx.cam2world[rows], idx.timestamp[rows]
+        """``(K (N,3,3), cam2world (N,4,4), timestamp (N,))`` float64 of frame rows, from the catalog."""
+        catalog_rows = self._catalog_rows(rows)
+        parts = self._frame_parts
+        try:
+            return parts.gather(catalog_rows, "K"), parts.gather(catalog_rows, "cam2world"), parts.gather(catalog_rows, "timestamp")
+        except CatalogError as err:
+            raise self._located(err, int(np.reshape(rows, -1)[0])) from None
 
 
 class SceneHandle(Sequence):
@@ -409,43 +478,15 @@ class SceneHandle(Sequence):
         return frames
 
 
-class _FrameIndex:
-    """The ``frames`` table as numpy columns, for fast row lookups."""
-
-    def __init__(self, frames) -> None:
-        import pyarrow.compute as pc
-
-        from dynamicverse.schemas.arrow import MEMBER_FIELDS
-
-        n = frames.num_rows
-        self.scene_ids = np.asarray(frames["scene_id"].to_pylist(), dtype=object)
-        self.frame_index = frames["frame_index"].to_numpy()
-        self.timestamp = frames["timestamp"].to_numpy()
-        shards = pc.dictionary_encode(frames["shard"]).combine_chunks()
-        self.shard_names = shards.dictionary.to_pylist()
-        self.shard_codes = shards.indices.to_numpy(zero_copy_only=False)
-        self.K = _fixed_list(frames["K"], n, (3, 3))
-        self.cam2world = _fixed_list(frames["cam2world"], n, (4, 4))
-        self.offsets = {f: pc.fill_null(frames[f"{f}_offset"], -1).to_numpy() for f in MEMBER_FIELDS}
-        self.sizes = {f: pc.fill_null(frames[f"{f}_size"], 0).to_numpy() for f in MEMBER_FIELDS}
-        self._ranges: dict[str, range] = {}
-        if n:
-            starts = np.flatnonzero(np.r_[True, self.scene_ids[1:] != self.scene_ids[:-1]])
-            ends = np.r_[starts[1:], n]
-            self._ranges = {self.scene_ids[s]: range(int(s), int(e)) for s, e in zip(starts, ends)}
-
-    def rows(self, scene_id: str) -> range:
-        try:
-            return self._ranges[scene_id]
-        except KeyError:
-            raise KeyError(f"no frames of scene {scene_id!r} in the catalog") from None
-
-
-def _fixed_list(column, n: int, shape: tuple[int, int]) -> np.ndarray:
-    import pyarrow.compute as pc
-
-    flat = pc.list_flatten(column.combine_chunks()) if n else column
-    return np.asarray(flat, dtype=np.float64).reshape(n, *shape)
+def _runs(starts: np.ndarray, counts: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, count)`` of consecutive row ranges, merged where one ends where the next begins."""
+    runs: list[list[int]] = []
+    for start, count in zip(starts.tolist(), counts.tolist()):
+        if runs and runs[-1][0] + runs[-1][1] == start:
+            runs[-1][1] += count
+        else:
+            runs.append([start, count])
+    return [(a, n) for a, n in runs]
 
 
 def _evaluate(table, expression):

@@ -73,6 +73,10 @@ def validate_dataset(path: str, *, progress: bool = False) -> ValidationReport:
     except DynamicVerseError as err:
         report.problems.append(_problem_from(err, layout.MANIFEST))
         return report
+    broken = ds.verify_catalog()
+    report.problems.extend(_problem_from(err, layout.MANIFEST) for err in broken)
+    if broken:
+        return report
     infos = {}
     for row in ds.scenes.to_pylist():
         try:
@@ -102,6 +106,10 @@ def _check_frame_rows(ds, infos: dict, report: ValidationReport) -> None:
             report.problems.append(Problem(_FRAMES, scene_id, "frame_index", "scene has no frames in the frames catalog"))
             continue
         indices = ds.frames["frame_index"].to_numpy()[rows.start:rows.stop]
+        owners = set(ds.frames["scene_id"].slice(rows.start, len(rows)).to_pylist())
+        if owners != {scene_id}:
+            report.problems.append(Problem(_FRAMES, scene_id, "scene_id", f"the scene's frame rows belong to {sorted(owners)[:3]}: "
+                                           "the frames parts are not in the order of the scenes parts"))
         if not np.array_equal(indices, np.arange(info.num_frames)):
             report.problems.append(
                 Problem(_FRAMES, scene_id, "frame_index", f"expected frames 0..{info.num_frames - 1}, got {len(indices)} rows")

@@ -161,8 +161,6 @@ class ShardWriter:
 
     def _load_existing(self) -> None:
         """An append keeps the parent's shards, catalog parts and review, and its scene ids."""
-        import pyarrow.compute as pc
-
         from dynamicverse.io.reader import open_dataset
 
         parent = self._parent
@@ -173,7 +171,7 @@ class ShardWriter:
                 field="rgb_format",
             )
         existing = open_dataset(self.out_dir, review=False, version=parent["version"])
-        self._scene_ids = set(pc.unique(existing.scenes["scene_id"]).to_pylist())
+        self._scene_ids = set(existing.scene_ids)  # the light columns only: no scene's objects are read
 
     # -- writing ------------------------------------------------------------------------
 
@@ -383,7 +381,7 @@ class ShardWriter:
         if self._scene_rows or not catalog["scenes"]:
             part = layout.scenes_part_name(version)
             path = os.path.join(self.out_dir, part)
-            write_parquet_atomic(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), path)
+            write_parquet_atomic(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), path, row_group_size=layout.SCENES_ROW_GROUP)
             catalog["scenes"].append({"name": part, "rows": len(self._scene_rows), "sha256": sha256_of(path)})
         catalog["frames"].extend(self._frame_parts)
         shards = (list(parent["shards"]) if parent else []) + self._shards

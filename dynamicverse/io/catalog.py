@@ -1,0 +1,265 @@
+"""A version's catalog, read as far as it is used: the parts of a snapshot behind two tables.
+
+A dataset of 10^7 frames has a frames catalog of gigabytes; a process that opens it must not
+read it. :class:`FrameParts` concatenates a version's frames parts (one Arrow IPC file per
+shard; a release-0.1 dataset's ``frames.parquet``) virtually: a part is opened when one of
+its rows is first needed, memory-mapped when local (pages shared by every process that maps
+it: DataLoader workers, DDP ranks), its sha256 checked the first time, and at most
+:data:`OPEN_PARTS` parts stay open. :class:`SceneParts` reads the light columns of every
+scene at once (what filtering and loaders need: ids, lengths, sizes, modalities, categories,
+quality, captions) and a scene's full row (objects with their per-frame boxes, provenance)
+from the Parquet row group that holds it.
+
+Rows are numbered across the parts in order; the scenes of a version are in the order of its
+scenes parts, and their frames follow in the same order, so scene ``i``'s frames are the
+rows ``[start_i, start_i + num_frames_i)`` (:attr:`SceneParts.frame_starts`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+
+import numpy as np
+
+from dynamicverse.errors import CatalogError
+from dynamicverse.io import fs
+
+#: Frames parts kept open (memory-mapped, their columns decoded: ~1 MB each) per dataset handle;
+#: opening one again costs about a millisecond, so a worker keeps few.
+OPEN_PARTS = 4
+#: Scenes catalog columns read when a dataset is opened (all but the heavy nested ones).
+HEAVY_SCENE_COLUMNS = ("objects", "provenance")
+
+
+def _verified_source(root: str, part: dict, verified: set | None = None):
+    """A pyarrow input of a catalog part (memory-mapped when local), its sha256 checked unless
+    its name is in ``verified`` (parts checked before; checked ones are added)."""
+    import pyarrow as pa
+
+    path = fs.join(root, part["name"])
+    expected = part.get("sha256")
+    try:
+        if fs.is_url(root):
+            data = fs.read_bytes(path)
+            digest, source = hashlib.sha256(data).hexdigest(), pa.BufferReader(data)
+        elif verified is not None and part["name"] in verified:
+            return path, pa.memory_map(path)
+        else:
+            from dynamicverse.io.tarshard import sha256_of
+
+            digest, source = sha256_of(path), pa.memory_map(path)
+    except FileNotFoundError:
+        raise CatalogError("catalog part is missing", file=path) from None
+    if digest != expected:
+        raise CatalogError(f"sha256 does not match the manifest (expected {expected})", file=path)
+    if verified is not None:
+        verified.add(part["name"])
+    return path, source
+
+
+class FrameParts:
+    """The frames catalog of one version (see the module docstring).
+
+    Args:
+        root: dataset directory or URL.
+        parts: the snapshot's ``catalog.frames`` entries (``name``, ``rows``, ``sha256``), in order.
+        schema: the frames schema every part is read as.
+    """
+
+    def __init__(self, root: str, parts: list[dict], schema) -> None:
+        self.root, self.parts, self.schema = root, parts, schema
+        #: (P + 1,) int64 first row of each part, then the number of rows
+        self.starts = np.cumsum([0, *[int(p["rows"]) for p in parts]], dtype=np.int64)
+        self._open: OrderedDict[int, dict] = OrderedDict()
+        self._verified: set[str] = set()
+
+    @property
+    def num_rows(self) -> int:
+        return int(self.starts[-1])
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_open": OrderedDict()}  # a process maps the parts it reads itself
+
+    def table(self, part: int):
+        """Part ``part`` as a pyarrow Table (zero-copy over the memory map when local)."""
+        return self._columns(part)["table"]
+
+    def _columns(self, part: int) -> dict:
+        cached = self._open.get(part)
+        if cached is not None:
+            self._open.move_to_end(part)
+            return cached
+        cached = self._load(part)
+        self._open[part] = cached
+        if len(self._open) > OPEN_PARTS:
+            self._open.popitem(last=False)
+        return cached
+
+    def _load(self, part: int) -> dict:
+        import pyarrow as pa
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+
+        from dynamicverse.schemas.arrow import MEMBER_FIELDS
+
+        entry = self.parts[part]
+        path, source = _verified_source(self.root, entry, self._verified)
+        try:
+            table = pa.ipc.open_file(source).read_all() if entry["name"].endswith(".arrow") else pq.read_table(source)
+        except pa.ArrowException as err:
+            kind = "Arrow IPC" if entry["name"].endswith(".arrow") else "Parquet"
+            raise CatalogError(f"not a readable {kind} file: {err}", file=path) from None
+        if not table.schema.equals(self.schema):
+            table = table.cast(self.schema)
+        if table.num_rows != self.starts[part + 1] - self.starts[part]:
+            raise CatalogError(f"expected {self.starts[part + 1] - self.starts[part]} rows (the manifest), found {table.num_rows}", file=path)
+        n = table.num_rows
+        shards = table["shard"].combine_chunks().dictionary_encode()
+        return {
+            "table": table,
+            "path": path,
+            "scene_id": table["scene_id"],
+            "frame_index": table["frame_index"].to_numpy(),
+            "timestamp": table["timestamp"].to_numpy(),
+            "K": _fixed_list(table["K"], n, (3, 3)),
+            "cam2world": _fixed_list(table["cam2world"], n, (4, 4)),
+            "shard_codes": shards.indices.to_numpy(),
+            "shard_names": shards.dictionary.to_pylist(),
+            "offsets": {f: pc.fill_null(table[f"{f}_offset"], -1).to_numpy() for f in MEMBER_FIELDS},
+            "sizes": {f: pc.fill_null(table[f"{f}_size"], 0).to_numpy() for f in MEMBER_FIELDS},
+        }
+
+    def locate(self, rows) -> tuple[np.ndarray, np.ndarray]:
+        """``(part, row within the part)`` of global rows (arrays of the same shape)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if rows.size and (rows.min() < 0 or rows.max() >= self.num_rows):
+            raise IndexError(f"frames catalog rows must be in [0, {self.num_rows}), got {rows.min()}..{rows.max()}")
+        part = np.searchsorted(self.starts, rows, side="right") - 1
+        return part, rows - self.starts[part]
+
+    def member(self, row: int, field: str) -> tuple[str, int, int, str, int]:
+        """``(shard name, offset, size, scene id, frame index)`` of a frame's member (offset -1: absent)."""
+        (part,), (local,) = self.locate([row])
+        c = self._columns(int(part))
+        return (c["shard_names"][c["shard_codes"][local]], int(c["offsets"][field][local]), int(c["sizes"][field][local]),
+                c["scene_id"][int(local)].as_py(), int(c["frame_index"][local]))
+
+    def where(self, row: int) -> tuple[str, int]:
+        """``(scene id, frame index)`` of a global row."""
+        (part,), (local,) = self.locate([row])
+        c = self._columns(int(part))
+        return c["scene_id"][int(local)].as_py(), int(c["frame_index"][local])
+
+    def gather(self, rows, name: str) -> np.ndarray:
+        """Column ``name`` (``frame_index``, ``timestamp``, ``K``, ``cam2world``) at global rows
+        (any shape; the result has that shape followed by the column's)."""
+        shape = np.shape(rows)
+        parts, local = self.locate(np.reshape(rows, -1))
+        sample = self._columns(0)[name] if self.parts else np.zeros((0,))
+        out = np.empty((len(parts), *sample.shape[1:]), dtype=sample.dtype)
+        for part in np.unique(parts):
+            hit = parts == part
+            out[hit] = self._columns(int(part))[name][local[hit]]
+        return out.reshape(tuple(shape) + sample.shape[1:])
+
+    def slice(self, start: int, stop: int):
+        """Rows ``[start, stop)`` as one pyarrow Table (zero-copy slices of the parts)."""
+        import pyarrow as pa
+
+        if stop <= start:
+            return self.schema.empty_table()
+        first, last = (int(p) for p in self.locate([start, stop - 1])[0])
+        pieces = []
+        for part in range(first, last + 1):
+            lo = max(start, int(self.starts[part])) - int(self.starts[part])
+            hi = min(stop, int(self.starts[part + 1])) - int(self.starts[part])
+            pieces.append(self.table(part).slice(lo, hi - lo))
+        return pieces[0] if len(pieces) == 1 else pa.concat_tables(pieces)
+
+    def take(self, ranges: list[tuple[int, int]]):
+        """The rows of several ``[start, stop)`` ranges, in order, as one Table."""
+        import pyarrow as pa
+
+        pieces = [self.slice(a, b) for a, b in ranges if b > a]
+        if not pieces:
+            return self.schema.empty_table()
+        return pa.concat_tables(pieces).combine_chunks()
+
+
+def _fixed_list(column, n: int, shape: tuple[int, ...]) -> np.ndarray:
+    import pyarrow.compute as pc
+
+    flat = pc.list_flatten(column.combine_chunks()) if n else column
+    return np.asarray(flat, dtype=np.float64).reshape(n, *shape)
+
+
+class SceneParts:
+    """The scenes catalog of one version (see the module docstring).
+
+    Args:
+        root: dataset directory or URL.
+        parts: the snapshot's ``catalog.scenes`` entries, in order.
+        schema: the scenes schema.
+    """
+
+    def __init__(self, root: str, parts: list[dict], schema) -> None:
+        import pyarrow as pa
+
+        self.root, self.parts, self.schema = root, parts, schema
+        self.light_names = [name for name in schema.names if name not in HEAVY_SCENE_COLUMNS]
+        self._files: dict[int, object] = {}
+        tables = [self._read(i, self.light_names) for i in range(len(parts))]
+        light_schema = pa.schema([schema.field(name) for name in self.light_names])
+        self.light = pa.concat_tables(tables) if len(tables) > 1 else tables[0] if tables else light_schema.empty_table()
+        self.starts = np.cumsum([0, *[t.num_rows for t in tables]], dtype=np.int64)
+        #: (S,) int64 number of frames of each scene, and (S,) the first frames row of each
+        self.num_frames = self.light["num_frames"].to_numpy().astype(np.int64)
+        self.frame_starts = np.concatenate([[0], np.cumsum(self.num_frames)[:-1]]).astype(np.int64) if len(self.num_frames) else np.zeros(0, np.int64)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_files": {}}  # a process opens the parts it reads itself
+
+    def _file(self, part: int):
+        """The part as a ``pyarrow.parquet.ParquetFile`` (its sha256 checked once)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if part not in self._files:
+            path, source = _verified_source(self.root, self.parts[part])
+            try:
+                self._files[part] = (path, pq.ParquetFile(source))
+            except pa.ArrowException as err:
+                raise CatalogError(f"not a readable Parquet file: {err}", file=path) from None
+        return self._files[part]
+
+    def _read(self, part: int, columns):
+        import pyarrow as pa
+
+        path, file = self._file(part)
+        try:
+            table = file.read(columns=columns)
+        except pa.ArrowException as err:
+            raise CatalogError(f"not a readable scenes table: {err}", file=path) from None
+        return table
+
+    def full_row(self, position: int) -> dict:
+        """Every column of the scene at ``position`` (catalog order)."""
+        part = int(np.searchsorted(self.starts, position, side="right") - 1)
+        local = position - int(self.starts[part])
+        _, file = self._file(part)
+        metadata = file.metadata
+        for group in range(metadata.num_row_groups):
+            rows = metadata.row_group(group).num_rows
+            if local < rows:
+                return file.read_row_group(group).slice(local, 1).to_pylist()[0]
+            local -= rows
+        raise IndexError(position)
+
+    def full_table(self):
+        """Every column of every scene (reads the heavy columns of every part)."""
+        import pyarrow as pa
+
+        tables = [self._read(i, None) for i in range(len(self.parts))]
+        tables = [t if t.schema.equals(self.schema) else t.cast(self.schema) for t in tables]
+        return pa.concat_tables(tables) if len(tables) > 1 else tables[0] if tables else self.schema.empty_table()
