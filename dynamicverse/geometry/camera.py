@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -159,7 +160,7 @@ def depth_to_pointmap_fast(
         raise GeometryError(f"expected a floating depth map, got dtype {depth.dtype}", field="depth")
     H, W = depth.shape[-2:]
     shapes = [depth.shape[:-2], K.shape[:-2]] + ([cam2world.shape[:-2]] if cam2world is not None else [])
-    batch = torch.broadcast_shapes(*shapes)
+    batch = np.broadcast_shapes(*(tuple(s) for s in shapes))  # not torch.broadcast_shapes: it imports torch.fx (~1 s)
     n = math.prod(batch)
     shape = (*batch, H, W, 3)
     if out is None:
