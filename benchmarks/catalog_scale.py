@@ -202,7 +202,8 @@ def main() -> None:
                 cost[workers] = big - base
                 print(f"workers ({context}, {workers}): PSS of main + workers {big:.0f} MB, {base:.0f} MB with the one-shard dataset: "
                       f"the catalog costs {big - base:.0f} MB")
-            print(f"workers ({context}): the catalog in 8 workers costs {cost[8] / max(cost[1], 1e-9):.2f}x what it costs in 1")
+            ratio = f"{cost[8] / cost[1]:.2f}x" if cost[1] > 10 else "(not measurable: the one-worker cost is within the noise)"
+            print(f"workers ({context}): the catalog in 8 workers costs {ratio} what it costs in 1")
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

@@ -13,8 +13,7 @@ Main entry points:
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from dynamicverse._lazy import lazy_getattr
 
 __version__ = "0.1.0"
 
@@ -28,11 +27,4 @@ _LAZY = {
 
 __all__ = ["__version__", *_LAZY]
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dynamicverse' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)

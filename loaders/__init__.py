@@ -12,7 +12,7 @@
 
 from dynamicverse.loaders.collate import collate
 from dynamicverse.loaders.items import MODALITIES
-from dynamicverse.loaders.mapstyle import CatalogView, ClipDataset, FrameDataset, SceneDataset
+from dynamicverse.loaders.mapstyle import CatalogView, ClipDataset, ClipIndex, FrameDataset, SceneDataset
 from dynamicverse.loaders.stream import ClipStream
 from dynamicverse.loaders.transforms import (
     CenterCrop,
@@ -27,6 +27,7 @@ from dynamicverse.loaders.transforms import (
 __all__ = [
     "MODALITIES",
     "CatalogView",
+    "ClipIndex",
     "CenterCrop",
     "ClipDataset",
     "ClipStream",

@@ -40,6 +40,8 @@ class CatalogView:
     def __init__(self, source, modalities: Iterable[str] | None = None, transform: Callable | None = None) -> None:
         self.dataset = as_dataset(source, review=True)
         self.scene_ids = self.dataset.scene_ids
+        if self.scene_ids:  # index the scenes here, once, so that forked workers share the index
+            self.dataset.frame_rows(self.scene_ids[0])
         #: (S,) number of frames of each scene, in :attr:`scene_ids` order (from the catalog's light columns)
         self.lengths = self.dataset.light_scenes["num_frames"].to_numpy().astype(np.int64)
         self.modalities = resolve_modalities(modalities, _distinct_modalities(self.dataset, self.scene_ids))

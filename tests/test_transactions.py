@@ -262,3 +262,52 @@ def test_arrow_parts_are_what_the_reader_memory_maps(tmp_path):
     with pa.memory_map(str(root / part["name"])) as source:
         table = pa.ipc.open_file(source).read_all()
     assert table.num_rows == 3 and table.column("scene_id").to_pylist() == ["a"] * 3
+
+
+def test_an_open_dataset_pickles_without_its_open_files_and_reads_after(tmp_path):
+    """Spawned DataLoader workers receive the dataset pickled: no memory map or Parquet reader goes
+    with it, and the copy opens the parts it reads itself."""
+    import pickle
+
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=3), toy_scene("b", num_frames=3)], root)
+    ds = open_dataset(root)
+    expected = ds.scene("b")[2].rgb
+    copy = pickle.loads(pickle.dumps(ds))
+    assert (copy.scene("b")[2].rgb == expected).all() and copy.scene_ids == ["a", "b"]
+
+
+def test_opening_reads_no_frames_part(tmp_path):
+    """Opening and building a loader read the snapshot and the scenes' light columns only: a
+    frames part made unreadable is noticed by the first item that needs it, not before."""
+    from dynamicverse.loaders import ClipDataset
+
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=4), toy_scene("b", num_frames=4)], root, max_shard_bytes=6_000)
+    parts = snapshots.read_snapshot(root)["catalog"]["frames"]
+    assert len(parts) >= 2
+    (root / parts[-1]["name"]).write_bytes(b"not arrow")
+    clips = ClipDataset(root, 2)
+    assert len(clips) == 4 and clips[0]["rgb"].shape[0] == 2  # scene a lies in the first part
+    with pytest.raises(CatalogError, match="sha256 does not match") as info:
+        clips[len(clips) - 1]
+    assert info.value.scene == "b"
+
+
+def test_appends_hold_the_content_of_a_one_shot_write(tmp_path):
+    """Scenes appended one write at a time read back as the same catalog rows (but where their
+    members lie) and the same member bytes as the same scenes written at once."""
+    names = ["a", "b", "c"]
+    write_dataset([toy_scene(n, num_frames=3) for n in names], tmp_path / "once")
+    write_dataset([toy_scene("a", num_frames=3)], tmp_path / "appended")
+    for n in names[1:]:
+        write_dataset([toy_scene(n, num_frames=3)], tmp_path / "appended", mode="append")
+    once, appended = open_dataset(tmp_path / "once"), open_dataset(tmp_path / "appended")
+    assert once.scenes.equals(appended.scenes) and once.num_frames == appended.num_frames == 9
+    placement = [c for c in once.frames.column_names if c == "shard" or c.endswith("_offset")]
+    assert once.frames.drop_columns(placement).equals(appended.frames.drop_columns(placement))
+    fields = ("rgb", "depth", "instance_mask", "camera")
+    for n in names:
+        for row_once, row_appended in zip(once.frame_rows(n), appended.frame_rows(n)):
+            for field in fields:
+                assert once._read_member(row_once, field) == appended._read_member(row_appended, field)

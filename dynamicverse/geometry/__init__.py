@@ -7,8 +7,7 @@ of a torch-free module (``numpy_api``) does not import torch.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from dynamicverse._lazy import lazy_getattr
 
 _LAZY = {
     "depth_to_pointmap": "dynamicverse.geometry.camera",
@@ -94,11 +93,4 @@ __all__ = [
     "standardize_quaternion_wxyz",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dynamicverse.geometry' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)

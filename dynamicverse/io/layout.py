@@ -11,7 +11,7 @@ LOCK = ".lock"
 #: per commit that adds or changes scenes, ``review-<version:06d>.parquet``.
 CATALOG = "_catalog"
 #: Scenes per row group of a scenes part: reading one scene's full row decodes this many.
-SCENES_ROW_GROUP = 256
+SCENES_ROW_GROUP = 64
 FAILURES = "failures.parquet"
 #: Where package 0.1.0 wrote ``write_dataset``'s failures (read, never written: dynamicverse.io.records).
 LEGACY_FAILURES = "failures.json"

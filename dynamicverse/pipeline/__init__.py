@@ -9,8 +9,7 @@ Names are imported on first use, so ``import dynamicverse.pipeline`` stays cheap
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from dynamicverse._lazy import lazy_getattr
 
 _LAZY = {
     "build": "dynamicverse.pipeline.building",
@@ -24,11 +23,4 @@ _LAZY = {
 
 __all__ = list(_LAZY)
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dynamicverse.pipeline' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
