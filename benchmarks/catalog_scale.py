@@ -67,7 +67,8 @@ def replicate(root: str, target_frames: int) -> int:
 
     from dynamicverse.io import layout
     from dynamicverse.io import snapshot as snapshots
-    from dynamicverse.io.atomic import write_arrow_atomic, write_parquet_atomic
+    from dynamicverse.io.atomic import write_arrow_atomic
+    from dynamicverse.io.catalog import write_scenes_part
     from dynamicverse.io.reader import open_dataset
     from dynamicverse.io.tarshard import sha256_of
 
@@ -93,13 +94,11 @@ def replicate(root: str, target_frames: int) -> int:
         shard_entries.append({**shard, "name": name})
         scene_tables.append(scenes.set_column(0, "scene_id", pc.binary_join_element_wise(scenes["scene_id"], pa.scalar(suffix), "")))
     version = base["version"] + 1
-    scenes_name = layout.scenes_part_name(version)
     all_scenes = pa.concat_tables(scene_tables)
-    write_parquet_atomic(all_scenes, os.path.join(root, scenes_name), row_group_size=layout.SCENES_ROW_GROUP)
+    scenes_part = write_scenes_part(all_scenes, root, version)
     snapshot = {**base, "version": version, "parent": base["version"], "operation": "benchmark replication",
                 "num_scenes": all_scenes.num_rows, "num_frames": replicas * frames.num_rows, "shards": shard_entries,
-                "catalog": {"scenes": [{"name": scenes_name, "rows": all_scenes.num_rows, "sha256": sha256_of(os.path.join(root, scenes_name))}],
-                            "frames": frame_parts}}
+                "catalog": {"scenes": [scenes_part], "frames": frame_parts}}
     snapshots.commit(root, snapshot)
     for stale in snapshots.referenced_files(base) - snapshots.referenced_files(snapshot):
         os.remove(os.path.join(root, stale))
@@ -171,7 +170,7 @@ def main() -> None:
         tick = time.perf_counter()
         if not os.path.exists(root):
             write_base(root, args.per_shard)
-            frames = replicate(root, args.frames)
+            replicate(root, args.frames)
         print(f"dataset: {root}, set up in {time.perf_counter() - tick:.0f} s")
         probe = run_probe(PROBE.format(bench=bench, root=root, baseline=not args.no_baseline))
         print(f"catalog: {probe['scenes']:,} scenes, {probe['frames']:,} frames, {probe['clips']:,} clips of 16")

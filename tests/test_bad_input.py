@@ -8,7 +8,6 @@ import tarfile
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import pytest
 
 from conftest import toy_scene
@@ -87,10 +86,10 @@ def test_missing_shard_file(ds_dir):
 
 
 def test_missing_scenes_part(ds_dir):
-    (ds_dir / "_catalog" / "scenes-000001.parquet").unlink()
+    (ds_dir / "_catalog" / "scenes-000001.arrow").unlink()  # the light columns
     with pytest.raises(CatalogError, match="catalog part is missing") as info:
         open_dataset(ds_dir)
-    assert info.value.file.endswith("scenes-000001.parquet")
+    assert info.value.file.endswith("scenes-000001.arrow")
 
 
 @pytest.mark.parametrize("damage", ["missing", "changed"])
@@ -117,11 +116,14 @@ def test_no_committed_snapshot(ds_dir):
 
 
 def test_catalog_checksum_mismatch(ds_dir):
-    part = ds_dir / "_catalog" / "scenes-000001.parquet"
-    pq.write_table(pq.read_table(part).slice(0, 1), part)
+    part = ds_dir / "_catalog" / "scenes-000001.arrow"
+    with pa.memory_map(str(part)) as source:
+        table = pa.ipc.open_file(source).read_all()
+    with pa.OSFile(str(part), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table.slice(0, 1))
     with pytest.raises(CatalogError, match="sha256 does not match") as info:
         open_dataset(ds_dir)
-    assert info.value.file.endswith("scenes-000001.parquet")
+    assert info.value.file.endswith("scenes-000001.arrow")
 
 
 def test_newer_schema_version_is_refused(ds_dir):
@@ -196,3 +198,12 @@ def test_validate_command_lists_problems_and_exits_1(ds_dir, capsys):
     assert validate_cmd.run(Args()) == 1
     out = capsys.readouterr().out
     assert "key=beta/000003 field=camera" in out and "problem(s)" in out
+
+
+def test_a_damaged_objects_part_is_refused_on_open(ds_dir):
+    part = ds_dir / "_catalog" / "scenes-000001.objects.arrow"
+    part.write_bytes(part.read_bytes()[:-8] + b"\0" * 8)
+    with pytest.raises(CatalogError, match="sha256 does not match") as info:
+        open_dataset(ds_dir)  # checked when opening (streamed), so that no item pays for it
+    assert info.value.file.endswith("scenes-000001.objects.arrow")
+    assert validate_dataset(str(ds_dir)).problems[0].file == "scenes-000001.objects.arrow"

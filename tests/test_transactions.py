@@ -21,7 +21,7 @@ from dynamicverse.io import snapshot as snapshots
 from dynamicverse.io.validate import validate_dataset
 
 #: The steps of a write that publish something, in order; a crash is injected before and after each.
-PUBLISH_STEPS = ("publish", "write_arrow_atomic", "write_parquet_atomic", "commit", "write_bytes_atomic", "remove_unreferenced")
+PUBLISH_STEPS = ("publish", "write_arrow_atomic", "write_scenes_part", "commit", "write_bytes_atomic", "remove_unreferenced")
 
 
 def _scene_ids(root) -> list[str]:
@@ -31,12 +31,10 @@ def _scene_ids(root) -> list[str]:
 def _crashing_write(root, mode: str, scenes: list[str], step: str, when: str, nth: int) -> None:
     """In a child: write ``scenes`` with ``mode``, and SIGKILL this process ``when`` ("before" or
     "after") the ``nth`` call of publish step ``step``."""
-    from dynamicverse.io import atomic, snapshot, writer
+    from dynamicverse.io import snapshot, writer
 
-    modules = {"publish": writer, "write_arrow_atomic": writer, "write_parquet_atomic": writer, "commit": snapshot,
-               "write_bytes_atomic": snapshot, "remove_unreferenced": snapshot}
-    module = modules[step]
-    original = getattr(atomic, step, None) if step.startswith(("publish", "write_")) else getattr(snapshot, step)
+    module = {"commit": snapshot, "write_bytes_atomic": snapshot, "remove_unreferenced": snapshot}.get(step, writer)
+    original = getattr(module, step)
     calls = [0]
 
     def wrapped(*args, **kwargs):
@@ -48,10 +46,7 @@ def _crashing_write(root, mode: str, scenes: list[str], step: str, when: str, nt
             os.kill(os.getpid(), signal.SIGKILL)
         return result
 
-    if step == "write_bytes_atomic":
-        snapshot.write_bytes_atomic = wrapped
-    else:
-        setattr(module, step, wrapped)
+    setattr(module, step, wrapped)
     write_dataset([toy_scene(s, num_frames=3) for s in scenes], root, mode=mode, max_shard_bytes=6_000)
 
 
@@ -311,3 +306,25 @@ def test_appends_hold_the_content_of_a_one_shot_write(tmp_path):
         for row_once, row_appended in zip(once.frame_rows(n), appended.frame_rows(n)):
             for field in fields:
                 assert once._read_member(row_once, field) == appended._read_member(row_appended, field)
+
+
+def test_a_pickled_catalog_shares_its_scenes_table_through_shared_memory(tmp_path):
+    """What a spawned worker receives names a shared-memory Arrow file, memory-mapped by the copy,
+    and removed once the original is gone."""
+    import gc
+    import pickle
+
+    from dynamicverse.io import catalog
+
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("a", num_frames=3), toy_scene("b", num_frames=3)], root)
+    parts = open_dataset(root)._scene_parts
+    state = parts.__getstate__()
+    path = state["light"]
+    assert isinstance(path, str) and path.startswith(catalog.SHARED_MEMORY) and os.path.exists(path)
+    copy = pickle.loads(pickle.dumps(parts))
+    assert copy.light.equals(parts.light) and copy.light["scene_id"].to_pylist() == ["a", "b"]
+    del parts, state
+    gc.collect()
+    assert not os.path.exists(path)
+    assert copy.light["scene_id"].to_pylist() == ["a", "b"]  # the copy's mapping outlives the file's name

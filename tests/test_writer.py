@@ -87,7 +87,7 @@ def test_refuses_non_empty_directory_unless_told(tmp_path):
     assert open_dataset(tmp_path / "ds").scene_ids == ["b"]
     # the old version's files are gone once the new one is committed; its record stays
     assert dataset_entries(tmp_path / "ds") == [
-        "_catalog/frames-000001.arrow", "_catalog/scenes-000002.parquet",
+        "_catalog/frames-000001.arrow", "_catalog/scenes-000002.arrow", "_catalog/scenes-000002.objects.arrow",
         "_versions/00000000000000000001.json", "_versions/00000000000000000002.json", "manifest.json", "shard-000001.tar",
     ]
 

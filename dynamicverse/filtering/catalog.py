@@ -2,11 +2,9 @@
 
 :func:`dataset_features` computes every scene's features from its stored frames, cameras,
 depth and dynamic masks; :func:`write_quality` puts scores and features into the ``quality``
-field of ``scenes.parquet`` (and their producers into each scene's provenance), rewriting
-the table and then the manifest that records its sha256, each atomically, so that
-``dynamicverse validate`` passes and readers see the old catalog or the new one. (Between the
-two renames, a reader opening the dataset gets a one-line checksum error; reopening works.)
-Users filter on the result with ``open_dataset(path).filter(min_quality=...)``.
+field of the scenes catalog (and their producers into each scene's provenance): a new scenes
+part committed as the dataset's next version (:mod:`dynamicverse.io.snapshot`), so that
+readers see the old catalog or the new one, never a mixture. Users filter on the result with ``open_dataset(path).filter(min_quality=...)``.
 """
 
 from __future__ import annotations
@@ -92,9 +90,8 @@ def write_quality(path: str | os.PathLike, updates: dict[str, tuple[float | None
 
     from dynamicverse.io import fs, layout
     from dynamicverse.io import snapshot as snapshots
-    from dynamicverse.io.atomic import write_parquet_atomic
+    from dynamicverse.io.catalog import write_scenes_part
     from dynamicverse.io.reader import open_dataset
-    from dynamicverse.io.tarshard import sha256_of
     from dynamicverse.schemas import Quality
     from dynamicverse.schemas.arrow import SCENES_SCHEMA, scene_info_from_row, scene_info_to_row
 
@@ -118,9 +115,7 @@ def write_quality(path: str | os.PathLike, updates: dict[str, tuple[float | None
             rows.append(row)
 
         def with_scenes(snapshot: dict, version: int) -> dict:
-            name = layout.scenes_part_name(version)
-            write_parquet_atomic(pa.Table.from_pylist(rows, schema=SCENES_SCHEMA), os.path.join(root, name), row_group_size=layout.SCENES_ROW_GROUP)
-            snapshot["catalog"]["scenes"] = [{"name": name, "rows": len(rows), "sha256": sha256_of(os.path.join(root, name))}]
+            snapshot["catalog"]["scenes"] = [write_scenes_part(pa.Table.from_pylist(rows, schema=SCENES_SCHEMA), root, version)]
             return snapshot
 
         snapshots.commit_change(root, "filter score", with_scenes)

@@ -39,24 +39,27 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> str:
     return path
 
 
-def write_parquet_atomic(table, path: str, *, row_group_size: int | None = None) -> None:
-    """Write a pyarrow table as Parquet via a temporary file and an atomic rename
-    (``row_group_size``: rows per row group, the unit a reader decodes to get one row)."""
+def write_parquet_atomic(table, path: str) -> None:
+    """Write a pyarrow table as Parquet via a temporary file and an atomic rename."""
     import pyarrow.parquet as pq
 
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = tmp_name(path)
-    pq.write_table(table, tmp, compression="zstd", row_group_size=row_group_size)
+    pq.write_table(table, tmp, compression="zstd")
     publish(tmp, path)
 
 
-def write_arrow_atomic(table, path: str) -> None:
-    """Write a pyarrow table as an uncompressed Arrow IPC file (memory-mappable: readers slice
-    it without copying) via a temporary file and an atomic rename."""
+def write_arrow_atomic(table, path: str, *, batch_rows: int = 65536, compression: str | None = None) -> None:
+    """Write a pyarrow table as an Arrow IPC file via a temporary file and an atomic rename.
+
+    Uncompressed (the default), readers memory-map it and slice it without copying; with
+    ``compression`` (``"zstd"``) each record batch of ``batch_rows`` rows is compressed on its
+    own, so a reader decompresses only the batch (and the fields) it reads."""
     import pyarrow as pa
 
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = tmp_name(path)
-    with pa.OSFile(tmp, "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
-        writer.write_table(table, max_chunksize=65536)
+    options = pa.ipc.IpcWriteOptions(compression=compression)
+    with pa.OSFile(tmp, "wb") as sink, pa.ipc.new_file(sink, table.schema, options=options) as writer:
+        writer.write_table(table, max_chunksize=batch_rows)
     publish(tmp, path)

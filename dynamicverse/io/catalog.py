@@ -8,7 +8,7 @@ it: DataLoader workers, DDP ranks), its sha256 checked the first time, and at mo
 :data:`OPEN_PARTS` parts stay open. :class:`SceneParts` reads the light columns of every
 scene at once (what filtering and loaders need: ids, lengths, sizes, modalities, categories,
 quality, captions) and a scene's full row (objects with their per-frame boxes, provenance)
-from the Parquet row group that holds it.
+from the compressed record batch that holds it.
 
 Rows are numbered across the parts in order; the scenes of a version are in the order of its
 scenes parts, and their frames follow in the same order, so scene ``i``'s frames are the
@@ -17,17 +17,21 @@ rows ``[start_i, start_i + num_frames_i)`` (:attr:`SceneParts.frame_starts`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
 from collections import OrderedDict
 
 import numpy as np
 
 from dynamicverse.errors import CatalogError
-from dynamicverse.io import fs
+from dynamicverse.io import fs, layout
 
 #: Frames parts kept open (memory-mapped, their columns decoded: ~1 MB each) per dataset handle;
 #: opening one again costs about a millisecond, so a worker keeps few.
 OPEN_PARTS = 4
+#: Where a pickled :class:`SceneParts` puts its light table for its copies to memory-map.
+SHARED_MEMORY = "/dev/shm"
 #: Scenes catalog columns read when a dataset is opened (all but the heavy nested ones).
 HEAVY_SCENE_COLUMNS = ("objects", "provenance")
 
@@ -194,8 +198,33 @@ def _fixed_list(column, n: int, shape: tuple[int, ...]) -> np.ndarray:
     return np.asarray(flat, dtype=np.float64).reshape(n, *shape)
 
 
+def write_scenes_part(table, root: str, version: int) -> dict:
+    """Write the scenes ``table`` as the scenes part of commit ``version`` of the dataset at
+    ``root``; returns its snapshot entry (``name``, ``rows``, ``sha256``, ``heavy``).
+
+    Two Arrow IPC files, zstd-compressed: the light columns in one batch
+    (:func:`~dynamicverse.io.layout.scenes_part_name`: what opening reads) and the heavy ones,
+    :data:`HEAVY_SCENE_COLUMNS`, in batches of :data:`~dynamicverse.io.layout.SCENES_BATCH`
+    scenes (:func:`~dynamicverse.io.layout.scenes_objects_name`: reading one scene
+    decompresses one batch). Both footers are only their batches' offsets, so a process that
+    reads them parses next to nothing."""
+    from dynamicverse.io.atomic import write_arrow_atomic
+    from dynamicverse.io.tarshard import sha256_of
+
+    table = table.combine_chunks()
+    heavy = [name for name in table.column_names if name in HEAVY_SCENE_COLUMNS]
+    light_name, heavy_name = layout.scenes_part_name(version), layout.scenes_objects_name(version)
+    write_arrow_atomic(table.drop_columns(heavy), os.path.join(root, light_name), batch_rows=max(1, table.num_rows), compression="zstd")
+    write_arrow_atomic(table.select(heavy), os.path.join(root, heavy_name), batch_rows=layout.SCENES_BATCH, compression="zstd")
+    return {"name": light_name, "rows": table.num_rows, "sha256": sha256_of(os.path.join(root, light_name)),
+            "heavy": {"name": heavy_name, "sha256": sha256_of(os.path.join(root, heavy_name))}}
+
+
 class SceneParts:
     """The scenes catalog of one version (see the module docstring).
+
+    Parts are pairs of Arrow IPC files (:func:`write_scenes_part`), or, in a release-0.1
+    dataset, one Parquet table (read whole).
 
     Args:
         root: dataset directory or URL.
@@ -208,58 +237,121 @@ class SceneParts:
 
         self.root, self.parts, self.schema = root, parts, schema
         self.light_names = [name for name in schema.names if name not in HEAVY_SCENE_COLUMNS]
-        self._files: dict[int, object] = {}
-        tables = [self._read(i, self.light_names) for i in range(len(parts))]
+        self._files: dict[int, tuple] = {}
+        self._verified: set[str] = set()
+        tables = [self._light(i) for i in range(len(parts))]
+        for entry in parts:  # check the objects files now (a streamed hash), so that no item pays for it
+            if "heavy" in entry:
+                _verified_source(root, entry["heavy"], self._verified)
         light_schema = pa.schema([schema.field(name) for name in self.light_names])
-        self.light = pa.concat_tables(tables) if len(tables) > 1 else tables[0] if tables else light_schema.empty_table()
+        light = pa.concat_tables(tables) if len(tables) > 1 else tables[0] if tables else light_schema.empty_table()
+        self.light = light.combine_chunks()  # one chunk: cheap to index and to share
         self.starts = np.cumsum([0, *[t.num_rows for t in tables]], dtype=np.int64)
         #: (S,) int64 number of frames of each scene, and (S,) the first frames row of each
-        self.num_frames = self.light["num_frames"].to_numpy().astype(np.int64)
+        self.num_frames = np.asarray(self.light["num_frames"].combine_chunks(), dtype=np.int64)
         self.frame_starts = np.concatenate([[0], np.cumsum(self.num_frames)[:-1]]).astype(np.int64) if len(self.num_frames) else np.zeros(0, np.int64)
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_files": {}}  # a process opens the parts it reads itself
+        """Pickled (for a spawned DataLoader worker) without open files, and with the light
+        table as the path of a shared-memory Arrow file that the copy memory-maps, so that
+        spawned workers share one copy of it as forked ones do."""
+        return {**self.__dict__, "_files": {}, "light": self._shared_light() or self.light}
 
-    def _file(self, part: int):
-        """The part as a ``pyarrow.parquet.ParquetFile`` (its sha256 checked once)."""
+    def __setstate__(self, state: dict) -> None:
+        import pyarrow as pa
+
+        if isinstance(state["light"], str):
+            with pa.memory_map(state["light"]) as source:
+                state["light"] = pa.ipc.open_file(source).read_all()
+        self.__dict__.update(state)
+
+    def _shared_light(self) -> str | None:
+        """The light table written once to ``/dev/shm`` (removed when this object is), or
+        ``None`` where there is no shared memory file system."""
+        path = self.__dict__.get("_light_path")
+        if path is None and os.path.isdir(SHARED_MEMORY):
+            import weakref
+
+            from dynamicverse.io.atomic import write_arrow_atomic
+
+            path = os.path.join(SHARED_MEMORY, f"dynamicverse-scenes-{os.getpid()}-{id(self):x}.arrow")
+            write_arrow_atomic(self.light, path)
+            weakref.finalize(self, _remove_quietly, path)
+            self._light_path = path
+        return path
+
+    def _read(self, entry: dict, what: str):
+        """A part's file read whole: an IPC file (``"light"``), the heavy file's reader
+        (``"heavy"``), or a release-0.1 Parquet table."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        if part not in self._files:
-            path, source = _verified_source(self.root, self.parts[part])
-            try:
-                self._files[part] = (path, pq.ParquetFile(source))
-            except pa.ArrowException as err:
-                raise CatalogError(f"not a readable Parquet file: {err}", file=path) from None
-        return self._files[part]
-
-    def _read(self, part: int, columns):
-        import pyarrow as pa
-
-        path, file = self._file(part)
+        path, source = _verified_source(self.root, entry, self._verified)
         try:
-            table = file.read(columns=columns)
+            if not entry["name"].endswith(".arrow"):
+                return path, pq.read_table(source).combine_chunks()
+            reader = pa.ipc.open_file(source)
+            return path, reader if what == "heavy" else reader.read_all()
         except pa.ArrowException as err:
             raise CatalogError(f"not a readable scenes table: {err}", file=path) from None
-        return table
+
+    def _light(self, part: int):
+        """The light columns of part ``part``."""
+        _, table = self._read(self.parts[part], "light")
+        return table.select(self.light_names)
+
+    def _heavy(self, part: int) -> tuple:
+        """``(path, IPC reader, first row of each batch)`` of a part's heavy file, opened once
+        (``reader`` is the whole table for a release-0.1 Parquet part)."""
+        import pyarrow as pa
+
+        if part not in self._files:
+            entry = self.parts[part]
+            path, reader = self._read(entry.get("heavy", entry), "heavy")
+            if isinstance(reader, pa.Table):
+                starts = np.array([0, reader.num_rows], dtype=np.int64)
+            else:
+                # write_scenes_part writes full batches of SCENES_BATCH rows, then the rest
+                rows = [min(layout.SCENES_BATCH, int(entry["rows"]) - i * layout.SCENES_BATCH) for i in range(reader.num_record_batches)]
+                starts = np.cumsum([0, *rows], dtype=np.int64)
+            self._files[part] = (path, reader, starts)
+        return self._files[part]
 
     def full_row(self, position: int) -> dict:
         """Every column of the scene at ``position`` (catalog order)."""
-        part = int(np.searchsorted(self.starts, position, side="right") - 1)
-        local = position - int(self.starts[part])
-        _, file = self._file(part)
-        metadata = file.metadata
-        for group in range(metadata.num_row_groups):
-            rows = metadata.row_group(group).num_rows
-            if local < rows:
-                return file.read_row_group(group).slice(local, 1).to_pylist()[0]
-            local -= rows
-        raise IndexError(position)
-
-    def full_table(self):
-        """Every column of every scene (reads the heavy columns of every part)."""
         import pyarrow as pa
 
-        tables = [self._read(i, None) for i in range(len(self.parts))]
-        tables = [t if t.schema.equals(self.schema) else t.cast(self.schema) for t in tables]
+        part = int(np.searchsorted(self.starts, position, side="right") - 1)
+        local = position - int(self.starts[part])
+        path, reader, starts = self._heavy(part)
+        try:
+            if isinstance(reader, pa.Table):
+                heavy = reader.slice(local, 1)
+            else:
+                batch = int(np.searchsorted(starts, local, side="right") - 1)
+                heavy = reader.get_batch(batch).slice(local - int(starts[batch]), 1)
+        except pa.ArrowException as err:
+            raise CatalogError(f"not a readable scenes table: {err}", file=path) from None
+        row = {**self.light.slice(position, 1).to_pylist()[0], **{name: heavy.column(name)[0].as_py() for name in HEAVY_SCENE_COLUMNS}}
+        return {name: row[name] for name in self.schema.names}
+
+    def full_table(self):
+        """Every column of every scene (decompresses the heavy columns of every part)."""
+        import pyarrow as pa
+
+        tables = []
+        for part in range(len(self.parts)):
+            path, reader, _ = self._heavy(part)
+            try:
+                heavy = reader if isinstance(reader, pa.Table) else reader.read_all()
+            except pa.ArrowException as err:
+                raise CatalogError(f"not a readable scenes table: {err}", file=path) from None
+            light = self.light.slice(int(self.starts[part]), int(self.starts[part + 1] - self.starts[part]))
+            columns = {**{n: light.column(n) for n in light.column_names}, **{n: heavy.column(n) for n in HEAVY_SCENE_COLUMNS}}
+            tables.append(pa.table([columns[n] for n in self.schema.names], schema=self.schema))
         return pa.concat_tables(tables) if len(tables) > 1 else tables[0] if tables else self.schema.empty_table()
+
+
+def _remove_quietly(path: str) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(path)

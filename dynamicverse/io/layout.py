@@ -7,11 +7,11 @@ MANIFEST = "manifest.json"
 #: Committed snapshots, one ``<version:020d>.json`` each, and the writers' lock file.
 VERSIONS = "_versions"
 LOCK = ".lock"
-#: Immutable catalog parts: ``frames-<shard:06d>.arrow`` per shard, ``scenes-<version:06d>.parquet``
-#: per commit that adds or changes scenes, ``review-<version:06d>.parquet``.
+#: Immutable catalog parts: ``frames-<shard:06d>.arrow`` per shard, ``scenes-<version:06d>.arrow``
+#: (and ``.objects.arrow``) per commit that adds or changes scenes, ``review-<version:06d>.parquet``.
 CATALOG = "_catalog"
-#: Scenes per row group of a scenes part: reading one scene's full row decodes this many.
-SCENES_ROW_GROUP = 64
+#: Scenes per record batch of a scenes part: reading one scene's full row decompresses this many.
+SCENES_BATCH = 64
 FAILURES = "failures.parquet"
 #: Where package 0.1.0 wrote ``write_dataset``'s failures (read, never written: dynamicverse.io.records).
 LEGACY_FAILURES = "failures.json"
@@ -41,8 +41,15 @@ def frames_part_name(shard: str) -> str:
 
 
 def scenes_part_name(version: int) -> str:
-    """Scenes added (or rewritten) by commit ``version``: ``_catalog/scenes-000003.parquet``."""
-    return f"{CATALOG}/scenes-{version:06d}.parquet"
+    """Scenes added (or rewritten) by commit ``version``, their light columns:
+    ``_catalog/scenes-000003.arrow``."""
+    return f"{CATALOG}/scenes-{version:06d}.arrow"
+
+
+def scenes_objects_name(version: int) -> str:
+    """The same scenes' heavy columns (objects with their boxes, provenance):
+    ``_catalog/scenes-000003.objects.arrow``."""
+    return f"{CATALOG}/scenes-{version:06d}.objects.arrow"
 
 
 def review_part_name(version: int) -> str:

@@ -115,6 +115,13 @@ class Dataset:
     def __repr__(self) -> str:
         return f"Dataset({self.root!r}, scenes={len(self)}, frames={self.num_frames})"
 
+    #: What a pickled copy (a spawned DataLoader worker's) rebuilds rather than receives: views of
+    #: the catalog tables (the scenes table travels through shared memory, dynamicverse.io.catalog).
+    _REBUILT = ("light_scenes", "served_scenes", "scenes", "frames")
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._REBUILT}
+
     def __len__(self) -> int:
         return len(self._selection)
 
@@ -268,6 +275,8 @@ class Dataset:
             raise KeyError(f"no scene {scene_id!r} in {self.root}")
         try:
             info = scene_info_from_row(self._scene_parts.full_row(int(self._selection[row])))
+        except CatalogError as err:
+            raise err.with_context(scene=scene_id)
         except SchemaError as err:
             raise err.with_context(file=fs.join(self.root, layout.MANIFEST), scene=scene_id)
         return info if self.review is None else self.review.apply(info)

@@ -37,19 +37,16 @@ snapshot does not list is ignored.
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
-import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
 from dynamicverse.errors import CatalogError
-from dynamicverse.io import fs, layout
+from dynamicverse.io import fs
 from dynamicverse.schemas import SceneInfo
 
-#: File name of the review table, beside ``scenes.parquet``.
 #: Decisions a reviewer can take, and how the served provenance names them.
 DECISIONS = {"accept": "accepted", "edit": "edited", "reject": "rejected"}
 #: Item kinds of the scene-level captions, by ``Captions`` field.

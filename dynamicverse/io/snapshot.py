@@ -2,7 +2,7 @@
 
 A dataset's files are immutable once published: shards (``shard-NNNNNN.tar``), the frames
 catalog of each shard (``_catalog/frames-NNNNNN.arrow``), the scenes added by each commit
-(``_catalog/scenes-VVVVVV.parquet``) and a review (``_catalog/review-VVVVVV.parquet``). A
+(``_catalog/scenes-VVVVVV.arrow``) and a review (``_catalog/review-VVVVVV.parquet``). A
 *snapshot* is one small JSON record naming the files of one version of the dataset with
 their sizes and sha256 (the manifest, docs/format.md). Committing version ``N`` is creating
 ``_versions/<N:020d>.json`` if and only if it does not exist yet (put-if-absent: a complete
@@ -182,6 +182,7 @@ def referenced_files(snapshot: dict) -> set[str]:
     catalog = snapshot.get("catalog", {})
     for role in ("scenes", "frames"):
         names.update(part["name"] for part in catalog.get(role, []))
+    names.update(part["heavy"]["name"] for part in catalog.get("scenes", []) if "heavy" in part)
     if catalog.get("review"):
         names.add(catalog["review"]["name"])
     return names

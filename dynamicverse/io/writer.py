@@ -4,7 +4,7 @@ Layout of a dataset directory (docs/format.md)::
 
     shard-000000.tar ...              one sample per frame, key "<scene>/<frame:06d>"
     _catalog/frames-000000.arrow ...  each shard's frames: camera, offset and size of each member
-    _catalog/scenes-000001.parquet    the scenes a commit added (schemas.arrow.SCENES_SCHEMA)
+    _catalog/scenes-000001.arrow      the scenes a commit added (schemas.arrow.SCENES_SCHEMA)
     _versions/00000000000000000001.json  the snapshot of each version (the commit record)
     manifest.json                     a copy of the newest snapshot
     failures.parquet                  only when scenes failed (on_error="skip"): dynamicverse.io.records
@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from dynamicverse.errors import DatasetExistsError, DynamicVerseError, SchemaError
 from dynamicverse.io import codecs, fs, layout
 from dynamicverse.io import snapshot as snapshots
-from dynamicverse.io.atomic import TMP_SUFFIX, publish, tmp_name, write_arrow_atomic, write_parquet_atomic
+from dynamicverse.io.atomic import TMP_SUFFIX, publish, tmp_name, write_arrow_atomic
+from dynamicverse.io.catalog import write_scenes_part
 from dynamicverse.io.records import failure_row, read_failures, write_failures
 from dynamicverse.io.tarshard import TarShard, sha256_of
 from dynamicverse.schemas import OPTIONAL_FRAME_FIELDS, SCHEMA_VERSION, Frame, Scene
@@ -379,10 +380,7 @@ class ShardWriter:
             # a human review of the existing scenes stays in force for them (dynamicverse.review)
             catalog["review"] = parent["catalog"]["review"]
         if self._scene_rows or not catalog["scenes"]:
-            part = layout.scenes_part_name(version)
-            path = os.path.join(self.out_dir, part)
-            write_parquet_atomic(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), path, row_group_size=layout.SCENES_ROW_GROUP)
-            catalog["scenes"].append({"name": part, "rows": len(self._scene_rows), "sha256": sha256_of(path)})
+            catalog["scenes"].append(write_scenes_part(pa.Table.from_pylist(self._scene_rows, schema=SCENES_SCHEMA), self.out_dir, version))
         catalog["frames"].extend(self._frame_parts)
         shards = (list(parent["shards"]) if parent else []) + self._shards
         return {
