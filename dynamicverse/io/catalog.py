@@ -240,9 +240,10 @@ class SceneParts:
         self._files: dict[int, tuple] = {}
         self._verified: set[str] = set()
         tables = [self._light(i) for i in range(len(parts))]
-        for entry in parts:  # check the objects files now (a streamed hash), so that no item pays for it
-            if "heavy" in entry:
-                _verified_source(root, entry["heavy"], self._verified)
+        if not fs.is_url(root):  # check the local objects files now (a streamed hash), so that no item pays for it
+            for entry in parts:
+                if "heavy" in entry:
+                    _verified_source(root, entry["heavy"], self._verified)
         light_schema = pa.schema([schema.field(name) for name in self.light_names])
         light = pa.concat_tables(tables) if len(tables) > 1 else tables[0] if tables else light_schema.empty_table()
         self.light = light.combine_chunks()  # one chunk: cheap to index and to share
