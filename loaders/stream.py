@@ -154,22 +154,14 @@ class ClipStream(torch.utils.data.IterableDataset):
     def _index_clips(self, dataset: int) -> dict[Shard, list[tuple[str, int]]]:
         """Clips ``(scene_id, start)`` of one dataset lying wholly inside each of its selected
         shards, in shard order."""
-        frames = self.views[dataset].dataset.frames
-        shard_col = np.asarray(frames["shard"].to_pylist(), dtype=object)
-        scene_col = np.asarray(frames["scene_id"].to_pylist(), dtype=object)
-        index_col = frames["frame_index"].to_numpy()
         span = (self.clip_len - 1) * self.frame_step + 1
         clips: dict[Shard, list[tuple[str, int]]] = {Shard(dataset, name): [] for name in self.shards[dataset]}
-        if len(shard_col) == 0:
-            return clips
-        breaks = np.flatnonzero((shard_col[1:] != shard_col[:-1]) | (scene_col[1:] != scene_col[:-1])) + 1
-        for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(shard_col)]):
-            shard = Shard(dataset, shard_col[lo])
+        for name, scene_id, first, last in self.views[dataset].dataset.shard_runs():
+            shard = Shard(dataset, name)
             if shard not in clips:
                 continue
-            first, last = int(index_col[lo]), int(index_col[hi - 1])
             start = -(-first // self.stride) * self.stride
-            clips[shard].extend((scene_col[lo], s) for s in range(start, last - span + 2, self.stride))
+            clips[shard].extend((scene_id, s) for s in range(start, last - span + 2, self.stride))
         return clips
 
     def _epoch_order(self) -> list[tuple[Shard, str, int]]:

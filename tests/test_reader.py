@@ -96,3 +96,27 @@ def test_read_frames_reads_neighbouring_members_together_and_gives_what_read_fie
                 assert batch[field][n].dtype == single.dtype and np.array_equal(batch[field][n], single)
     with pytest.raises(IndexError, match="has 8 frames, asked for 8"):
         ds.read_frames("room-cat", [0, 8], fields)
+
+
+def test_shard_runs_from_the_catalog_arrays_match_the_frames_rows(tmp_path):
+    """The runs a stream plans from (shard, scene, first, last frame), computed without reading a
+    frames part, are the runs of the frames rows themselves, for scenes spanning shards and for a
+    filtered view."""
+    import numpy as np
+
+    from conftest import toy_scene
+    from dynamicverse import write_dataset
+
+    write_dataset([toy_scene(s, num_frames=n) for s, n in (("a", 7), ("b", 3), ("c", 9))], tmp_path / "ds", max_shard_bytes=6_000)
+    ds = open_dataset(tmp_path / "ds")
+    assert len(ds.manifest["shards"]) >= 3
+    for view in (ds, ds.filter(min_frames=5)):
+        frames = view.frames
+        shard, scene, index = frames["shard"].to_pylist(), frames["scene_id"].to_pylist(), frames["frame_index"].to_pylist()
+        expected, lo = [], 0
+        for hi in [*(i for i in range(1, len(shard)) if (shard[i], scene[i]) != (shard[i - 1], scene[i - 1])), len(shard)]:
+            expected.append((shard[lo], scene[lo], index[lo], index[hi - 1]))
+            lo = hi
+        assert view.shard_runs() == expected
+        assert any(b[1] == a[1] and b[0] != a[0] for a, b in zip(expected, expected[1:]))  # a scene spans two shards
+    assert np.unique([run[1] for run in ds.filter(min_frames=5).shard_runs()]).tolist() == ["a", "c"]

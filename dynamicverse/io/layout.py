@@ -40,6 +40,15 @@ def frames_part_name(shard: str) -> str:
     return f"{CATALOG}/frames-{shard_index(shard):06d}.arrow"
 
 
+def shard_of_frames_part(name: str) -> str | None:
+    """The shard whose frames part ``name`` is (``_catalog/frames-000042.arrow`` ->
+    ``shard-000042.tar``); ``None`` for a part that is not one shard's (release 0.1's ``frames.parquet``)."""
+    prefix, suffix = f"{CATALOG}/frames-", ".arrow"
+    if not (name.startswith(prefix) and name.endswith(suffix)):
+        return None
+    return shard_name(int(name[len(prefix):-len(suffix)]))
+
+
 def scenes_part_name(version: int) -> str:
     """Scenes added (or rewritten) by commit ``version``, their light columns:
     ``_catalog/scenes-000003.arrow``."""

@@ -293,6 +293,37 @@ class Dataset:
             raise KeyError(f"no frames of scene {scene_id!r} in the catalog")
         return range(int(self._view_starts[row]), int(self._view_starts[row + 1]))
 
+    def shard_runs(self) -> list[tuple[str, str, int, int]]:
+        """``(shard, scene_id, first frame, last frame)`` of every run of a scene's frames inside
+        one shard, in catalog order (what a stream needs to plan its clips).
+
+        Computed from the catalog's integer arrays (the rows of each shard's frames part, each
+        scene's first row), reading no frames part; a release-0.1 dataset (one frames part for
+        every shard) reads its ``shard`` column instead."""
+        parts = self._frame_parts.parts
+        names = [layout.shard_of_frames_part(part["name"]) for part in parts]
+        if None in names:
+            frames = self.frames
+            shard_col = np.asarray(frames["shard"].to_pylist(), dtype=object)
+            scene_col = np.asarray(frames["scene_id"].to_pylist(), dtype=object)
+            index_col = frames["frame_index"].to_numpy()
+            if not len(shard_col):
+                return []
+            breaks = np.flatnonzero((shard_col[1:] != shard_col[:-1]) | (scene_col[1:] != scene_col[:-1])) + 1
+            return [(shard_col[lo], scene_col[lo], int(index_col[lo]), int(index_col[hi - 1]))
+                    for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(shard_col)])]
+        part_starts = self._frame_parts.starts
+        starts = self._scene_parts.frame_starts[self._selection]
+        counts = self._scene_parts.num_frames[self._selection]
+        first_part = np.searchsorted(part_starts, starts, side="right") - 1
+        last_part = np.searchsorted(part_starts, starts + counts - 1, side="right") - 1
+        runs = []
+        for scene_id, start, count, first, last in zip(self.scene_ids, starts.tolist(), counts.tolist(), first_part.tolist(), last_part.tolist()):
+            for part in range(first, last + 1) if count else ():
+                lo, hi = max(start, int(part_starts[part])), min(start + count, int(part_starts[part + 1]))
+                runs.append((names[part], scene_id, lo - start, hi - 1 - start))
+        return runs
+
     def _catalog_rows(self, rows) -> np.ndarray:
         """Rows of the version's whole frames catalog of rows in :meth:`frame_rows` numbering."""
         rows = np.asarray(rows, dtype=np.int64)
