@@ -149,12 +149,6 @@ class FrameParts:
         return (c["shard_names"][c["shard_codes"][local]], int(c["offsets"][field][local]), int(c["sizes"][field][local]),
                 c["scene_id"][int(local)].as_py(), int(c["frame_index"][local]))
 
-    def where(self, row: int) -> tuple[str, int]:
-        """``(scene id, frame index)`` of a global row."""
-        (part,), (local,) = self.locate([row])
-        c = self._columns(int(part))
-        return c["scene_id"][int(local)].as_py(), int(c["frame_index"][local])
-
     def gather(self, rows, name: str) -> np.ndarray:
         """Column ``name`` (``frame_index``, ``timestamp``, ``K``, ``cam2world``) at global rows
         (any shape; the result has that shape followed by the column's)."""
