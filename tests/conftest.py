@@ -57,3 +57,15 @@ def toy_scene(scene_id: str, num_frames: int = 4, height: int = 12, width: int =
             )
 
     return Scene(info, frames())
+
+
+def edit_snapshot(root, change) -> None:
+    """Rewrite a dataset's newest committed snapshot (and manifest.json, its copy) with
+    ``change(snapshot)``, as someone editing the dataset by hand would."""
+    import json
+
+    newest = sorted((root / "_versions").glob("*.json"))[-1]
+    snapshot = json.loads(newest.read_text())
+    change(snapshot)
+    for path in (newest, root / "manifest.json"):
+        path.write_text(json.dumps(snapshot))

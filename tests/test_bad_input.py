@@ -10,7 +10,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from conftest import toy_scene
+from conftest import edit_snapshot, toy_scene
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.cli import validate as validate_cmd
 from dynamicverse.errors import CatalogError, SchemaError, SchemaVersionError, ShardError
@@ -32,22 +32,13 @@ def _member(ds_dir, scene, frame, field):
     return ds_dir / table["shard"], table[f"{field}_offset"], table[f"{field}_size"]
 
 
-def _edit_snapshot(ds_dir, change) -> None:
-    """Rewrite the newest committed snapshot (and manifest.json, its copy) with ``change(snapshot)``."""
-    newest = sorted((ds_dir / "_versions").glob("*.json"))[-1]
-    snapshot = json.loads(newest.read_text())
-    change(snapshot)
-    for path in (newest, ds_dir / "manifest.json"):
-        path.write_text(json.dumps(snapshot))
-
-
 def _rewrite_frames(ds_dir, table):
     """Replace the (single) frames part with ``table``, listing its new sha256, as an attacker would."""
     (part,) = json.loads((ds_dir / "manifest.json").read_text())["catalog"]["frames"]
     with pa.OSFile(str(ds_dir / part["name"]), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
         writer.write_table(table)
     digest = hashlib.sha256((ds_dir / part["name"]).read_bytes()).hexdigest()
-    _edit_snapshot(ds_dir, lambda snapshot: snapshot["catalog"]["frames"][0].update(sha256=digest))
+    edit_snapshot(ds_dir, lambda snapshot: snapshot["catalog"]["frames"][0].update(sha256=digest))
 
 
 def test_corrupt_member_names_file_scene_frame_and_field(ds_dir):
@@ -127,7 +118,7 @@ def test_catalog_checksum_mismatch(ds_dir):
 
 
 def test_newer_schema_version_is_refused(ds_dir):
-    _edit_snapshot(ds_dir, lambda snapshot: snapshot.update(schema_version="2.0.0"))
+    edit_snapshot(ds_dir, lambda snapshot: snapshot.update(schema_version="2.0.0"))
     with pytest.raises(SchemaVersionError, match="schema version 2.0.0") as info:
         open_dataset(ds_dir)
     assert info.value.field == "schema_version" and info.value.file.endswith("manifest.json")

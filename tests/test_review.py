@@ -21,6 +21,7 @@ from dynamicverse.io.review import Decision, ItemRef, Review
 from dynamicverse.review import apply_decisions, export_queue
 from dynamicverse.schemas import Captions, Frame, Provenance, Scene, SceneInfo, SceneObject
 from dynamicverse.viz import object_strip
+from conftest import edit_snapshot
 from http_server import serve
 
 H, W = 24, 32
@@ -96,16 +97,6 @@ def _stored_files(root) -> dict[str, str]:
 def _review_file(root):
     """The review part the newest snapshot lists."""
     return root / json.loads((root / "manifest.json").read_text())["catalog"]["review"]["name"]
-
-
-def _edit_snapshot(root, change) -> None:
-    """Rewrite the newest committed snapshot (and its copy, manifest.json) with ``change(snapshot)``,
-    as someone editing the dataset by hand would."""
-    newest = sorted((root / "_versions").glob("*.json"))[-1]
-    snapshot = json.loads(newest.read_text())
-    change(snapshot)
-    for path in (newest, root / "manifest.json"):
-        path.write_text(json.dumps(snapshot))
 
 
 DECISIONS = """park/caption.scene,edit,A dog chases a red ball across the grass,alice
@@ -295,7 +286,7 @@ def test_a_changed_review_table_is_refused_and_an_unlisted_one_ignored(dataset, 
     assert [p.file for p in problems] == [review_file.name]
 
     review_file.write_bytes(good)
-    _edit_snapshot(dataset, lambda snapshot: snapshot["catalog"].pop("review"))  # the file stays, unlisted
+    edit_snapshot(dataset, lambda snapshot: snapshot["catalog"].pop("review"))  # the file stays, unlisted
     ds = open_dataset(dataset)
     assert ds.review is None and ds.scene_info("park").captions == PARK_CAPTIONS
 
@@ -312,7 +303,7 @@ def test_a_review_that_does_not_fit_the_catalog_is_refused(dataset, decision, me
     path = dataset / "_catalog" / "review-by-hand.parquet"
     pq.write_table(Review([decision]).table(), path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    _edit_snapshot(dataset, lambda snapshot: snapshot["catalog"].update(review={"name": "_catalog/review-by-hand.parquet", "sha256": digest}))
+    edit_snapshot(dataset, lambda snapshot: snapshot["catalog"].update(review={"name": "_catalog/review-by-hand.parquet", "sha256": digest}))
     with pytest.raises(CatalogError, match=message) as caught:
         open_dataset(dataset)
     assert caught.value.file == str(path)

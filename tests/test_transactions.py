@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import toy_scene
+from conftest import edit_snapshot, toy_scene
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.errors import CatalogError, DatasetLockedError
 from dynamicverse.io import snapshot as snapshots
@@ -220,10 +220,8 @@ def test_a_release_0_1_dataset_opens_and_takes_appends(tmp_path):
 def test_a_newer_catalog_format_is_refused(tmp_path):
     root = tmp_path / "ds"
     write_dataset([toy_scene("a", num_frames=3)], root)
+    edit_snapshot(root, lambda snapshot: snapshot.update(format_version=99))
     newest = root / "_versions" / "00000000000000000001.json"
-    snapshot = json.loads(newest.read_text())
-    snapshot["format_version"] = 99
-    newest.write_text(json.dumps(snapshot))
     with pytest.raises(CatalogError, match="catalog format version 99") as info:
         open_dataset(root)
     assert info.value.file == str(newest)

@@ -291,8 +291,13 @@ class SceneParts:
             raise CatalogError(f"not a readable scenes table: {err}", file=path) from None
 
     def _light(self, part: int):
-        """The light columns of part ``part``."""
-        _, table = self._read(self.parts[part], "light")
+        """The light columns of part ``part`` (a release-0.1 Parquet part, read whole, is kept
+        for :meth:`_heavy`, so that it is read once)."""
+        import pyarrow as pa
+
+        path, table = self._read(self.parts[part], "light")
+        if "heavy" not in self.parts[part] and isinstance(table, pa.Table):
+            self._files[part] = (path, table, np.array([0, table.num_rows], dtype=np.int64))
         return table.select(self.light_names)
 
     def _heavy(self, part: int) -> tuple:
@@ -303,7 +308,7 @@ class SceneParts:
         if part not in self._files:
             entry = self.parts[part]
             path, reader = self._read(entry.get("heavy", entry), "heavy")
-            if isinstance(reader, pa.Table):
+            if isinstance(reader, pa.Table):  # a release-0.1 part, its whole table
                 starts = np.array([0, reader.num_rows], dtype=np.int64)
             else:
                 # write_scenes_part writes full batches of SCENES_BATCH rows, then the rest
