@@ -144,3 +144,78 @@ def test_scale_field_selection_keeps_the_prior_when_the_samples_are_noise():
     fields, chosen = scale_field.select_fields(samples, [s[3] % 2 for s in samples], H, W, grid,
                                                smoothness=(0.03, 0.1, 0.3, 1.0, 3.0), temporal=0.05, loss_scale=0.1)
     assert chosen is not None and np.abs(fields - field).mean() < 0.5 * np.abs(field).mean()
+
+
+def _tracked_samples(fields, H, W, points, frames_per_point, offset_of, noise, seed):
+    """Samples of known (T, gh, gw) fields seen by ``points`` points that each live for
+    ``frames_per_point`` consecutive frames (staggered starts), move across the image and carry
+    their own constant log-scale error ``offset_of(first pixels (points, 2))`` (points,) in every frame."""
+    rng = np.random.default_rng(seed)
+    T = len(fields)
+    start = rng.integers(0, T - frames_per_point + 1, points)
+    uv0 = rng.uniform([0, 0], [W - 1, H - 1], (points, 2))
+    velocity = rng.normal(0, 2.0, (points, 2))
+    offsets = offset_of(uv0)
+    per_frame = [([], [], []) for _ in range(T)]
+    for p in range(points):
+        for k in range(frames_per_point):
+            uv = np.clip(uv0[p] + k * velocity[p], 0, [W - 1, H - 1])
+            t = start[p] + k
+            per_frame[t][0].append(uv), per_frame[t][1].append(p), per_frame[t][2].append(offsets[p])
+    out = []
+    for t, (uv, point, offset) in enumerate(per_frame):
+        uv, point = np.array(uv).reshape(-1, 2), np.array(point, np.int64)
+        nodes, w = scale_field.bilinear_weights(uv, H, W, fields.shape[1:])
+        s = (fields[t].ravel()[nodes] * w).sum(1) + np.array(offset) + rng.normal(0, noise, len(point))
+        out.append((uv, s, np.ones(len(point)), point))
+    return out
+
+
+def _systematic(uv):
+    """A smooth error of each point by where it is first seen (a wrong focal length distorts the
+    reconstruction smoothly): +-0.1 log scale from the left to the right of the 80-px image."""
+    return 0.1 * (uv[:, 0] / 40.0 - 1.0)
+
+
+def test_point_offsets_keep_the_points_own_errors_out_of_the_fields():
+    """Each point carries a smooth systematic error of its own (as a wrong focal length gives
+    every point): fitted with point offsets the fields recover the prior's per-frame error; without,
+    the points' errors leak into them."""
+    H, W, T, grid = 48, 80, 12, (4, 5)
+    rng = np.random.default_rng(5)
+    truth = rng.normal(0, 0.1, (T, *grid))
+    truth -= truth.mean()  # a constant is the video's scale: not recoverable with offsets
+    samples = _tracked_samples(truth, H, W, 300, 6, _systematic, 0.01, seed=6)
+    kwargs = dict(smoothness=0.1, temporal=0.0, loss_scale=0.1)
+    with_offsets = scale_field.fit_fields(samples, H, W, grid, point_offsets=True, **kwargs)
+    without = scale_field.fit_fields(samples, H, W, grid, **kwargs)
+    err_with = np.abs(with_offsets - with_offsets.mean() - truth).mean()
+    err_without = np.abs(without - without.mean() - truth).mean()
+    assert err_with < 0.3 * np.abs(truth).mean(), (err_with, np.abs(truth).mean())
+    assert err_with < 0.5 * err_without, (err_with, err_without)
+
+
+def test_point_offsets_recover_a_slow_drift_through_staggered_tracks():
+    """A per-frame scale that drifts over the video (tracks 6 frames long, starting anywhere):
+    the offsets take each point's level, the drift between frames stays in the fields."""
+    H, W, T, grid = 48, 80, 20, (3, 3)
+    drift = 0.2 * np.sin(np.linspace(0, np.pi, T))
+    truth = np.broadcast_to(drift[:, None, None], (T, *grid)).copy()
+    samples = _tracked_samples(truth, H, W, 400, 6, lambda uv: np.zeros(len(uv)), 0.01, seed=7)
+    fields = scale_field.fit_fields(samples, H, W, grid, smoothness=1.0, temporal=0.05, loss_scale=0.1, point_offsets=True)
+    recovered = fields.mean(axis=(1, 2))
+    assert np.abs((recovered - recovered.mean()) - (drift - drift.mean())).max() < 0.03
+
+
+def test_selection_with_point_offsets_keeps_the_prior_when_only_the_points_are_wrong():
+    """Samples that are nothing but each point's own (smooth, systematic) error and noise: the
+    selection with point offsets keeps the prior (zero field); without them the points' errors
+    pass for a field of the prior."""
+    H, W, T, grid = 48, 80, 12, (4, 5)
+    samples = _tracked_samples(np.zeros((T, *grid)), H, W, 300, 6, _systematic, 0.02, seed=9)
+    folds = [sample[3] % 2 for sample in samples]
+    kwargs = dict(smoothness=(0.1, 1.0, 10.0), temporal=0.05, loss_scale=0.1)
+    fields, chosen = scale_field.select_fields(samples, folds, H, W, grid, point_offsets=True, **kwargs)
+    assert chosen is None and not fields.any()
+    _, chosen = scale_field.select_fields(samples, folds, H, W, grid, **kwargs)
+    assert chosen is not None

@@ -192,6 +192,11 @@ class NonRigidConfig:
     """Candidate weights of the difference of adjacent nodes of a frame's field (per unit of log
     scale; each sample has weight 1); the one that predicts held-out static points best is used
     (two-fold cross-validation), or none (the prior's field kept) when none predicts better."""
+    field_point_offsets: bool = True
+    """Fit the static field with a free log-scale offset per static point: only how a point's
+    samples differ between the frames that see it corrects the prior, not their level, which
+    carries the point's own error (a focal-length error compresses or stretches the depth of the
+    whole reconstruction; docs/reconstruction.md, "Structured depth priors")."""
     field_temporal: float = 0.05
     """Weight of the difference of a node between consecutive frames (per unit of log scale)."""
     field_loss_scale: float = 0.1

@@ -55,11 +55,14 @@ __all__ = ["run", "interpolation_matrix", "pairs_of", "induced_flow"]
 
 def point_disagreement(state: ReconstructionState, *depths: np.ndarray) -> tuple[np.ndarray, ...] | None:
     """Per frame, how far each (T, H, W) depth video of ``depths`` is from the static points of
-    static BA: the mean absolute ``log z_point - log depth`` at the points' pixels in the frames
-    that see them (each weighted by its triangulation, as in ``nonrigid_ba.static_field``),
-    after one video-wide offset (the weighted median for the first of ``depths``). (T,) each,
-    0 in frames without points; None when there are no static points."""
+    static BA, point by point: the mean absolute ``log z_point - log depth`` at the points' pixels
+    in the frames that see them, less that point's mean over those frames (each point weighted by
+    its triangulation, as in ``nonrigid_ba.static_field``): how the depth's error changes from
+    frame to frame, not the points' own errors, which are the same in every frame that sees
+    them (see ``NonRigidConfig.field_point_offsets``). (T,) each, 0 in frames without points;
+    None when there are no static points."""
     from dynamicverse.reconstruction.nonrigid_ba import static_scales
+    from dynamicverse.reconstruction.scale_field import centred_by_point
 
     samples = static_scales(state, soft_depth_error=0.02)
     if not any(len(sample[1]) for sample in samples):
@@ -69,13 +72,14 @@ def point_disagreement(state: ReconstructionState, *depths: np.ndarray) -> tuple
     uv = np.concatenate([sample[0] for sample in samples])
     log_s = np.concatenate([sample[1] for sample in samples])
     w = np.concatenate([sample[2] for sample in samples])
+    point = np.concatenate([sample[3] for sample in samples])
     prior = sample_nearest(state.depth_prior, uv, frames).astype(np.float64)
-    residuals = [log_s - np.log(np.maximum(sample_nearest(d, uv, frames), 1e-12) / prior) for d in depths]
-    order = np.argsort(residuals[0])
-    cum = np.cumsum(w[order])
-    offset = residuals[0][order][np.searchsorted(cum, cum[-1] / 2)]
     count = np.maximum(np.bincount(frames, weights=w, minlength=T), 1e-12)
-    return tuple(np.bincount(frames, weights=w * np.abs(r - offset), minlength=T) / count for r in residuals)
+    out = []
+    for d in depths:
+        r = centred_by_point(log_s - np.log(np.maximum(sample_nearest(d, uv, frames), 1e-12) / prior), w, point)
+        out.append(np.bincount(frames, weights=w * np.abs(r), minlength=T) / count)
+    return tuple(out)
 
 
 def pairs_of(T: int, window: int) -> list[tuple[int, int]]:

@@ -204,7 +204,9 @@ def static_field(state: ReconstructionState, config: NonRigidConfig) -> np.ndarr
     """(T, H, W) float32 log scale of the static depth: per-frame smooth fields
     (:func:`~dynamicverse.reconstruction.scale_field.fit_fields`) fitted to ``log(z / d_prior)``
     of every static point in every frame it is seen in, weighted by its triangulation
-    (``soft_depth_error`` = ``max_static_depth_error``) and with the video-wide median removed.
+    (``soft_depth_error`` = ``max_static_depth_error``) and with the video-wide median removed;
+    with ``field_point_offsets`` each point has a free offset of its own (the points' systematic
+    errors are then not taken for the prior's).
     Nodes are ``field_spacing_factor`` x the mean sample spacing apart; the smoothness weight is
     chosen among ``field_smoothness`` by two-fold cross-validation over the points, or the
     prior is kept (zero field) when no candidate predicts held-out points better
@@ -215,7 +217,8 @@ def static_field(state: ReconstructionState, config: NonRigidConfig) -> np.ndarr
     grid = scale_field.grid_for_spacing(H, W, config.field_spacing_factor * np.sqrt(H * W / max(count, 1.0)))
     folds = [sample[3] % 2 for sample in samples]
     fields, _ = scale_field.select_fields(samples, folds, H, W, grid, smoothness=tuple(config.field_smoothness),
-                                          temporal=config.field_temporal, loss_scale=config.field_loss_scale)
+                                          temporal=config.field_temporal, loss_scale=config.field_loss_scale,
+                                          point_offsets=config.field_point_offsets)
     return scale_field.dense_fields(fields, H, W)
 
 
