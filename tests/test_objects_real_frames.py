@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from dynamicverse.builders.videos import VideosBuilder
-from dynamicverse.objects.stage import ObjectsConfig, ObjectsStage
+from dynamicverse.objects.stage import MotionConfig, ObjectsConfig, ObjectsStage
 from dynamicverse.pipeline.artefacts import SceneView
 from dynamicverse.pipeline.stages import CurateStage
 
@@ -55,13 +55,13 @@ def excerpt(tmp_path_factory) -> Path:
     return write_crop(tmp_path_factory.mktemp("davis") / "crop")
 
 
-def _objects(excerpt: Path, offline: str) -> tuple[dict, np.ndarray]:
+def _objects(excerpt: Path, offline: str, **motion) -> tuple[dict, np.ndarray]:
     builder = VideosBuilder(excerpt / "JPEGImages")  # plain frames: the videos builder knows no annotations
     scene = builder.load_scene(builder.scene_ids()[0])
     view = SceneView(scene, CurateStage().run(SceneView(scene, {})))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the epipolar masking of "regions" reports its fallbacks
-        out = ObjectsStage(ObjectsConfig(offline=offline)).run(view)
+        out = ObjectsStage(ObjectsConfig(offline=offline, motion=MotionConfig(**motion))).run(view)
     truth = np.stack([cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) > 127 for f in sorted((excerpt / "Annotations").glob("*.png"))])
     return out, truth
 
@@ -81,12 +81,22 @@ def test_one_real_mover_gives_one_object_that_matches_it(excerpt):
     seconds = time.perf_counter() - start
     instance = out["instance_mask"]
     assert instance.shape == truth.shape == (len(SOURCE_FRAMES), SIZE[1], SIZE[0])
-    # measured: 1 object (confidence 1.0), best IoU 0.52 (the car's shadow moves with it and
-    # is not annotated); the full sequence at 854 x 480 gives 1 object, IoU 0.68
+    # measured: 1 object (confidence 1.0), best IoU 0.75 with the appearance refinement (0.52
+    # without: the car's shadow moves with it and is not annotated); the full sequence at
+    # 854 x 480 gives 1 object, IoU 0.71 (0.68 without)
     assert 1 <= len(out["objects"]) <= 3
     assert all(o["category"] == "unknown" and o["dynamic"] and o["confidence"] >= 0.5 for o in out["objects"])
-    assert _best_iou(instance, truth) >= 0.45
+    assert _best_iou(instance, truth) >= 0.68
     print(f"{len(out['objects'])} objects, best IoU {_best_iou(instance, truth):.3f}, {seconds:.1f} s")
+
+
+def test_the_appearance_refinement_is_what_delimits_the_car(excerpt):
+    """The same frames without the refinement: the same object, its mask the grouping's (the
+    shadow and the smoothed residual's blur), so a lower IoU (measured 0.52 against 0.75)."""
+    refined, truth = _objects(excerpt, "motion")
+    grouped, _ = _objects(excerpt, "motion", refine=False)
+    assert len(grouped["objects"]) == len(refined["objects"])
+    assert _best_iou(refined["instance_mask"], truth) >= _best_iou(grouped["instance_mask"], truth) + 0.15
 
 
 def test_the_count_check_catches_fragmenting(excerpt):

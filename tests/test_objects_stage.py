@@ -94,7 +94,7 @@ def test_motion_segmentation_of_epipolar_masks(tmp_path):
         assert out["objects_sources"]["instance_mask"].startswith("motion_segmentation:v1:dynamic_mask=epipolar")
         scores.append(instance_match(out["instance_mask"], truth))
         out = ObjectsStage().run(view)
-        assert out["objects_sources"]["instance_mask"] == "motion_segmentation:v2:residual=homography,flow=dis"
+        assert out["objects_sources"]["instance_mask"] == "motion_segmentation:v2:residual=homography,refine=colour,flow=dis"
         assert all(0.5 <= o["confidence"] <= 1 for o in out["objects"])
         grouped.append(instance_match(out["instance_mask"], truth))
     # measured: best IoU 0.54 / 0.74 per scene (mean 0.64), id stability 0.85 / 1.0

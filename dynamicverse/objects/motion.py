@@ -31,6 +31,11 @@ on a 60-frame clip of one dog). :func:`motion_objects` finds objects instead:
    seen in over ``persistence_frac x T``, its median area over ``min_area_frac`` of the image,
    its median residual magnitude over ``2 x high_px``. Objects seen in fewer than
    ``min_track_frames`` frames or with a confidence under ``min_confidence`` are not objects.
+5. **Masks from appearance** (``refine``, when the frames are given): each kept object's mask
+   is refined from the frames' colour (:mod:`dynamicverse.objects.refine`: a colour model of
+   the object against a ring around it over the whole video, the motion evidence, a guided
+   filter), which cuts what moves with the object but does not look like it and fills the parts
+   of it that move little.
 
 Everything is deterministic (RANSAC seeded per frame). Conventions: flow (H, W, 2) ``(du, dv)``
 pixels, ``uv_t2 = uv_t + flow[v, u]``; masks (H, W) in each frame's pixels.
@@ -45,6 +50,7 @@ import numpy as np
 
 from dynamicverse.errors import SchemaError
 from dynamicverse.objects.motion_config import MotionConfig
+from dynamicverse.objects.refine import flow_consistency, refine_instances
 from dynamicverse.reconstruction.state import FlowProvider
 
 __all__ = ["MotionObject", "background_residual", "frame_parts", "motion_objects"]
@@ -300,6 +306,7 @@ def motion_objects(
     *,
     min_track_frames: int = 3,
     seed: int = 0,
+    frames: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list[MotionObject]]:
     """Moving objects of a video from its optical flow (module docstring).
 
@@ -312,6 +319,9 @@ def motion_objects(
             flow resized to ``work_side``; the instance masks are resized back, nearest).
         min_track_frames: objects seen in fewer frames are dropped (at most T is required).
         seed: RANSAC seed (frame pair ``t`` uses ``seed + t``).
+        frames: (T, H, W, 3) uint8 RGB frames of the video: with ``config.refine`` each kept
+            object's mask is refined from their colour (step 5,
+            :func:`~dynamicverse.objects.refine.refine_instances`); None: the grouping's masks.
 
     Returns:
         ``(instance (T, H, W) uint16, objects)``: the kept objects numbered ``1..N`` in the
@@ -347,11 +357,22 @@ def motion_objects(
 
     memory = np.zeros((H, W), dtype=np.int32)  # part index + 1 last seen at each pixel, in this frame
     age = np.zeros((H, W), dtype=np.int32)
+    refine = c.refine and frames is not None
+    residuals = np.zeros((T, H, W), np.float32) if refine else None
+    consistency = np.full((T, H, W), np.inf, np.float32) if refine else None
+    previous_forward = None
     for t in range(T):
         back_flow = sized(flow(t, t - 1)) if t > 0 else None
-        forward, gf = _widening_residual(flow, sized, t, +1, T, target_px, max_gap, seed, epipolar=epipolar)
+        forward_flow = sized(flow(t, t + 1)) if t < T - 1 else None
+        forward, gf = _widening_residual(flow, sized, t, +1, T, target_px, max_gap, seed, first=forward_flow, epipolar=epipolar)
         backward, gb = _widening_residual(flow, sized, t, -1, T, target_px, max_gap, seed, first=back_flow, epipolar=epipolar)
-        masks, vectors, magnitudes, _ = frame_parts(forward, backward, c)
+        masks, vectors, magnitudes, residual = frame_parts(forward, backward, c)
+        if refine:
+            residuals[t] = residual
+            if back_flow is not None:  # the pair (t - 1, t) both ways: each frame's error, the smaller of its two pairs
+                consistency[t] = flow_consistency(back_flow, previous_forward)
+                consistency[t - 1] = np.minimum(consistency[t - 1], flow_consistency(previous_forward, back_flow))
+            previous_forward = forward_flow
         reach = np.zeros((H, W), dtype=np.int32)
         if back_flow is not None:
             memory, age = _carry(memory, age, back_flow, max_missing, grid)
@@ -373,9 +394,23 @@ def motion_objects(
                         parent[find(k)] = find(other)
             memory[mask], age[mask] = k + 1, 0
     instance, objects = _objects(parts, find, (T, H, W), min_track_frames, c.persistence_frac, c.min_area_frac, c.min_confidence, c.high_px)
+    if refine:
+        small = _frames_at(frames, (T, H0, W0), (W, H))
+        return refine_instances(instance, small, residuals, consistency, (H0, W0), c), objects
     if (H, W) != (H0, W0):
         instance = np.stack([cv2.resize(m, (W0, H0), interpolation=cv2.INTER_NEAREST) for m in instance])
     return instance, objects
+
+
+def _frames_at(frames: np.ndarray, shape: tuple[int, int, int], size: tuple[int, int]) -> np.ndarray:
+    """(T, h, w, 3) uint8: ``frames`` (T, H, W, 3) uint8 RGB, checked against the video's
+    ``shape`` (T, H, W), resized to ``size`` ``(w, h)`` (area averaging)."""
+    frames = np.asarray(frames)
+    if frames.shape != (*shape, 3) or frames.dtype != np.uint8:
+        raise SchemaError(f"expected frames of shape {(*shape, 3)} uint8 for the refinement, got {frames.dtype} {frames.shape}", field="frames")
+    if frames.shape[1:3] == (size[1], size[0]):
+        return frames
+    return np.stack([cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames])
 
 
 def _objects(parts, find, shape, min_track_frames, persistence_frac, min_area_frac, min_confidence, high_px):

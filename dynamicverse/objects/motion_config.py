@@ -65,17 +65,37 @@ class MotionConfig:
     flow, where it has parallax): near static structure seen from a translating camera stops
     counting as moving, but on the DAVIS sample a spurious fit explains the movers away
     (blackswan best IoU 0.43 -> 0.0, kite-surf 0.21 -> 0.03), so it is off by default."""
+    refine: bool = True
+    """Refine each object's mask from the frames' colour (:mod:`dynamicverse.objects.refine`):
+    a colour model of the object against a ring around it over the whole video, the motion
+    evidence, an edge-aware guided filter (needs the frames: ``motion_objects(frames=...)``)."""
+    refine_ring_px: int = 15
+    """Refinement: width of the ring of background around each object's mask, pixels."""
+    refine_colour_weight: float = 0.7
+    """Refinement: weight of the colour posterior against the motion evidence, in [0, 1]."""
+    refine_radius_px: int = 8
+    """Refinement: radius of the guided filter's windows, pixels (0: no filter)."""
+    refine_iterations: int = 2
+    """Refinement: rounds, the colour model learnt again from the previous round's masks."""
+    refine_motion_frac: float = 1.0
+    """Refinement: the motion evidence is full where the residual reaches this fraction of the
+    object's median residual in the frame."""
+    refine_consistency_px: float = 1.0
+    """Refinement: the object's pixels count in its colour model with the weight
+    ``exp(-(e / this)^2)``, ``e`` the flow's forward-backward error, pixels."""
 
     def __post_init__(self) -> None:
-        for name in ("high_px", "low_px", "high_frac", "low_frac", "coherence", "persistence_frac", "min_area_frac"):
+        for name in ("high_px", "low_px", "high_frac", "low_frac", "coherence", "persistence_frac", "min_area_frac", "refine_motion_frac", "refine_consistency_px"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"motion.{name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.min_overlap <= 1:
             raise ValueError(f"motion.min_overlap must be in (0, 1], got {self.min_overlap}")
         if not 0 <= self.min_confidence <= 1:
             raise ValueError(f"motion.min_confidence must be in [0, 1], got {self.min_confidence}")
-        for name in ("min_part_px", "merge_px", "link_px", "max_missing", "max_gap"):
-            least = 1 if name in ("min_part_px", "max_gap") else 0
+        if not 0 <= self.refine_colour_weight <= 1:
+            raise ValueError(f"motion.refine_colour_weight must be in [0, 1], got {self.refine_colour_weight}")
+        for name in ("min_part_px", "merge_px", "link_px", "max_missing", "max_gap", "refine_ring_px", "refine_radius_px", "refine_iterations"):
+            least = 1 if name in ("min_part_px", "max_gap", "refine_ring_px", "refine_iterations") else 0
             if int(getattr(self, name)) < least:
                 raise ValueError(f"motion.{name} must be >= {least}, got {getattr(self, name)}")
         for name in ("local_px", "link_coherence"):

@@ -141,7 +141,7 @@ class ObjectsStage(Stage):
     name = "objects"
     inputs = (SOURCE, "frame_indices")
     outputs = ("objects", "instance_mask", "keyframes", "moving_objects", "objects_sources")
-    version = 3
+    version = 4
     cacheable = True
     config_class: ClassVar[type] = ObjectsConfig
 
@@ -211,10 +211,11 @@ class ObjectsStage(Stage):
 
         cfg = self.config
         shape = view.rgb_stack().shape[:3]
-        instance, candidates = motion_objects(flow, shape, cfg.motion, min_track_frames=cfg.min_track_frames)
+        instance, candidates = motion_objects(flow, shape, cfg.motion, min_track_frames=cfg.min_track_frames, frames=view.rgb_stack())
         n = int(instance.max())
         objects = [{"id": k, "category": "unknown", "dynamic": True, "confidence": round(candidates[k - 1].confidence, 4)} for k in range(1, n + 1)]
-        producer = f"{MOTION_GROUPING}:residual=homography,flow={cfg.flow_model}"
+        refined = ",refine=colour" if cfg.motion.refine else ""
+        producer = f"{MOTION_GROUPING}:residual=homography{refined},flow={cfg.flow_model}"
         return {
             "objects": objects,
             "instance_mask": instance,
