@@ -219,3 +219,17 @@ def test_selection_with_point_offsets_keeps_the_prior_when_only_the_points_are_w
     assert chosen is None and not fields.any()
     _, chosen = scale_field.select_fields(samples, folds, H, W, grid, **kwargs)
     assert chosen is not None
+
+
+def test_selection_keeps_the_prior_in_a_frame_whose_held_out_points_say_it_is_right():
+    """A prior wrong in every frame but one: the held-out errors of the cross-validation decide
+    per frame, and that frame keeps the prior (zero field) while the others are corrected."""
+    H, W, T, grid = 48, 80, 6, (4, 5)
+    field = np.random.default_rng(10).normal(0, 0.2, (T, *grid))
+    field[2] = 0
+    samples = _field_samples(field, H, W, 100, 0.05, seed=11)
+    fields, chosen = scale_field.select_fields(samples, [s[3] % 2 for s in samples], H, W, grid,
+                                               smoothness=(0.03, 0.1, 0.3, 1.0, 3.0), temporal=0.05, loss_scale=0.1)
+    assert chosen is not None
+    assert not fields[2].any()
+    assert all(np.abs(fields[t] - field[t]).mean() < 0.5 * np.abs(field[t]).mean() for t in (0, 1, 3, 4, 5))

@@ -239,37 +239,43 @@ def select_fields(samples, folds, H: int, W: int, grid: tuple[int, int], *, smoo
 
     Two-fold cross-validation over ``folds`` (per frame, (n_t,) int 0/1: e.g. the parity of the
     sample's track, so the error a point carries into every frame stays in one fold): each
-    candidate of ``smoothness`` is fitted on one fold and scored on the other (weighted mean
-    squared error, clipped at ``(3 loss_scale)^2``; with ``point_offsets`` (see
-    :func:`fit_fields`) after each held-out point's best offset), and so is the zero field (the
-    prior as it is); the fit then takes the next smoother candidate than the best. This is how
-    strongly the data, not a fixed weight, say the prior is wrong. Returns ``(fields (T, gh,
-    gw), the smoothness used, or None for the zero field)``.
+    candidate of ``smoothness`` is fitted on one fold and scored on the other (weighted squared
+    error, clipped at ``(3 loss_scale)^2``; with ``point_offsets`` (see :func:`fit_fields`)
+    after each held-out point's best offset), and so is the zero field (the prior as it is);
+    the fit then takes the next smoother candidate than the best. This is how strongly the
+    data, not a fixed weight, say the prior is wrong. The same held-out errors decide each
+    frame: a frame where the zero field predicts its held-out samples better than the chosen
+    candidate keeps the prior (zero field there). Returns ``(fields (T, gh, gw), the smoothness
+    used, or None for the zero field)``.
     """
     T = len(samples)
     clip = (3 * loss_scale) ** 2 if loss_scale else np.inf
 
-    def score(fields, held):
-        base = np.concatenate([sample[2] if len(sample) > 2 else np.ones(len(sample[1])) for sample in held])
+    def frame_errors(fields, held):
+        """(T,) weighted clipped squared errors of each frame's held-out samples."""
+        base = [sample[2] if len(sample) > 2 else np.ones(len(sample[1])) for sample in held]
         r = np.concatenate([p - sample[1] for p, sample in zip(field_values(fields, held, H, W), held)])
         if point_offsets and len(r):
-            r = centred_by_point(r, base, np.unique(np.concatenate([sample[3] for sample in held]), return_inverse=True)[1])
-        return float((base * np.minimum(r ** 2, clip)).sum()) / max(float(base.sum()), 1e-12)
+            r = centred_by_point(r, np.concatenate(base), np.unique(np.concatenate([sample[3] for sample in held]),
+                                                                     return_inverse=True)[1])
+        frame = np.concatenate([np.full(len(b), t) for t, b in enumerate(base)])
+        return np.bincount(frame, weights=np.concatenate(base) * np.minimum(r ** 2, clip), minlength=T)
 
     def fit(part, lam):
         return fit_fields(part, H, W, grid, smoothness=lam, temporal=temporal, loss_scale=loss_scale, point_offsets=point_offsets)
 
     halves = [_split(samples, [f == k for f in folds]) for k in (0, 1)]
     zero = np.zeros((T, *grid))
-    best, best_error = None, sum(score(zero, halves[1 - k]) for k in (0, 1))
+    errors = {None: sum(frame_errors(zero, halves[1 - k]) for k in (0, 1))}
     for lam in smoothness:
-        error = sum(score(fit(halves[k], lam), halves[1 - k]) for k in (0, 1))
-        if error < best_error:
-            best, best_error = lam, error
+        errors[lam] = sum(frame_errors(fit(halves[k], lam), halves[1 - k]) for k in (0, 1))
+    best = min(errors, key=lambda lam: (errors[lam].sum(), lam is not None))
     if best is None:
         return zero, None
     # one candidate smoother than the optimum: the held-out points share the reconstruction's
     # smooth systematic errors (focal length, cameras), so cross-validation under-smooths
     ordered = sorted(smoothness)
     best = ordered[min(ordered.index(best) + 1, len(ordered) - 1)]
-    return fit(samples, best), best
+    fields = fit(samples, best)
+    fields[errors[best] > errors[None]] = 0
+    return fields, best
