@@ -10,9 +10,11 @@ matching object with the annotated mover (per-frame IoU, mean over all frames; a
 the object is missing counts 0), for the default method (``offline = "motion"``) and, with
 ``--before``, the version-1 region tracking (``offline = "regions"``, slow: minutes per
 sequence); without ``--before`` the figures measured for it at the start of this work are
-printed. The other real clips there (DAVIS 2017 ``judo``, annotated on 4 frames; the KITTI
-frames; the first seconds of "Tears of Steel") get object counts (and best IoU per judo
-instance on its annotated frames).
+printed; with ``--unrefined``, the default method once more without its appearance
+refinement (``motion.refine = false``, the masks as grouped) and the ratio of the two's
+seconds (``--repeat N``: medians of N runs each). The other real clips there (DAVIS 2017
+``judo``, annotated on 4 frames; the KITTI frames; the first seconds of "Tears of Steel") get
+object counts (and best IoU per judo instance on its annotated frames).
 
 ``--timing SEQ`` also times the ``boxes`` and ``captions`` stages on one sequence with the
 objects of each method, and the ``boxes`` stage once more as it lifted points before (the whole
@@ -23,7 +25,8 @@ depth) is used instead: it leaves their work per object and frame unchanged, and
 themselves are not scored here.
 
 Usage: python benchmarks/objects_real.py [--data ../shared/data] [--sequences blackswan ...]
-                                         [--before] [--timing car-shadow] [--no-others]
+                                         [--before] [--unrefined] [--repeat N] [--timing car-shadow]
+                                         [--no-others]
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import cv2
 import numpy as np
 
 from dynamicverse.builders.videos import VideosBuilder
-from dynamicverse.objects.stage import ObjectsConfig, ObjectsStage
+from dynamicverse.objects.stage import MotionConfig, ObjectsConfig, ObjectsStage
 from dynamicverse.pipeline.artefacts import SceneView
 from dynamicverse.pipeline.stages import CurateStage
 
@@ -61,14 +64,15 @@ def plain_frames(folder: Path, name: str, tmp: Path, **options):
     return builder.load_scene(scene_id)
 
 
-def recover(scene, offline: str) -> tuple[dict, SceneView, float]:
-    """The objects stage's output on ``scene`` with method ``offline``, its view and seconds."""
+def recover(scene, offline: str, refine: bool = True) -> tuple[dict, SceneView, float]:
+    """The objects stage's output on ``scene`` with method ``offline`` (``motion``: with or
+    without the appearance refinement), its view and seconds."""
     view = SceneView(scene, CurateStage().run(SceneView(scene, {})))
     view.rgb_stack()  # decoding is not the stage's cost
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the epipolar masking reports its fallbacks
-        out = ObjectsStage(ObjectsConfig(offline=offline)).run(view)
+        out = ObjectsStage(ObjectsConfig(offline=offline, motion=MotionConfig(refine=refine))).run(view)
     return out, view, time.perf_counter() - start
 
 
@@ -87,24 +91,29 @@ def best_iou(instance: np.ndarray, truth: np.ndarray, frames=None) -> float:
     return best
 
 
-def davis16(data: Path, sequences, before: bool, tmp: Path) -> dict:
+def davis16(data: Path, sequences, before: bool, unrefined: bool, tmp: Path, repeat: int = 1) -> dict:
     rows = {}
+    runs = [("motion", True)] + [("motion", False)] * unrefined + [("regions", True)] * before
     for seq in sequences:
         scene = plain_frames(data / "davis2016" / "JPEGImages" / "480p" / seq, f"d16-{seq}", tmp)
         files = sorted((data / "davis2016" / "Annotations" / "480p" / seq).glob("*.png"))
         truth = np.stack([cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) > 127 for f in files])
         row = {"frames": len(truth)}
-        for offline in ("motion", "regions") if before else ("motion",):
-            out, _, seconds = recover(scene, offline)
+        for offline, refine in runs:
+            timed = [recover(scene, offline, refine) for _ in range(repeat)]
+            out, seconds = timed[-1][0], float(np.median([r[2] for r in timed]))
             instance = out["instance_mask"]
             assert instance.shape == truth.shape, (instance.shape, truth.shape)
-            row[offline] = (len(out["objects"]), best_iou(instance, truth), seconds)
+            row[offline if refine else "unrefined"] = (len(out["objects"]), best_iou(instance, truth), seconds)
         if not before:
             row["regions"] = (*BEFORE[seq], None)
         rows[seq] = row
-        after, old = row["motion"], row["regions"]
-        secs = f"{old[2]:.1f}" if old[2] is not None else "-"
-        print(f"| {seq} | {row['frames']} | {old[0]} | {old[1]:.3f} | {secs} | {after[0]} | {after[1]:.3f} | {after[2]:.1f} |", flush=True)
+        cells = [row["regions"]] + [row["unrefined"]] * unrefined + [row["motion"]]
+        text = " | ".join(f"{n} | {iou:.3f} | {'-' if s is None else f'{s:.1f}'}" for n, iou, s in cells)
+        ratio = f" (refined / unrefined seconds: {row['motion'][2] / row['unrefined'][2]:.2f}x)" if unrefined else ""
+        print(f"| {seq} | {row['frames']} | {text} |{ratio}", flush=True)
+    for key in ["regions"] + ["unrefined"] * unrefined + ["motion"]:
+        print(f"mean best IoU ({key}): {np.mean([r[key][1] for r in rows.values()]):.3f}")
     return rows
 
 
@@ -183,6 +192,8 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     parser.add_argument("--sequences", nargs="+", default=list(DAVIS16), choices=DAVIS16)
     parser.add_argument("--before", action="store_true", help="run offline = 'regions' too (slow) instead of quoting it")
+    parser.add_argument("--unrefined", action="store_true", help="run offline = 'motion' without the appearance refinement too")
+    parser.add_argument("--repeat", type=int, default=1, help="run each DAVIS 2016 method this many times, median seconds")
     parser.add_argument("--timing", metavar="SEQ", choices=DAVIS16, help="time the boxes and captions stages on SEQ")
     parser.add_argument("--no-others", action="store_true", help="skip the judo, KITTI and Tears of Steel clips")
     args = parser.parse_args()
@@ -191,9 +202,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         print("DAVIS 2016, annotations withheld; best IoU = per-frame IoU of the best object, mean over frames\n")
-        print("| sequence | frames | objects before | best IoU before | s | objects after | best IoU after | s |")
-        print("|---|---|---|---|---|---|---|---|")
-        davis16(args.data, args.sequences, args.before, tmp)
+        head = ["regions"] + ["motion, unrefined"] * args.unrefined + ["motion"]
+        print("| sequence | frames | " + " | ".join(f"objects ({h}) | best IoU ({h}) | s" for h in head) + " |")
+        print("|---|---|" + "---|---|---|" * len(head))
+        davis16(args.data, args.sequences, args.before, args.unrefined, tmp, args.repeat)
         if not args.before:
             print("\n(before: offline = 'regions', figures measured at commit 9e4462c; --before reruns it)")
         if not args.no_others:
