@@ -12,6 +12,9 @@ before committing the excerpt.
 
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -104,6 +107,26 @@ def test_the_count_check_catches_fragmenting(excerpt):
     (measured: 23 objects, best IoU 0.19): the bound above is not one any output passes."""
     out, truth = _objects(excerpt, "regions")
     assert len(out["objects"]) > 3 and _best_iou(out["instance_mask"], truth) < 0.5
+
+
+BENCHMARK = "python benchmarks/objects_real.py --sequences car-shadow --unrefined --no-others"  # docs/annotations.md
+
+
+def test_the_documented_benchmark_on_the_whole_car_shadow_sequence():
+    """The command docs/annotations.md gives, run as written (``python`` being this
+    interpreter): the whole 40-frame sequence at 854 x 480, with and without the refinement."""
+    if not SHARED.is_dir():
+        pytest.skip(f"{SHARED} is not here")
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, *BENCHMARK.split()[1:]], cwd=root, capture_output=True, text=True, timeout=600, check=True)
+    row = next(line for line in done.stdout.splitlines() if line.startswith("| car-shadow |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    # sequence, frames, then objects / best IoU / seconds for regions (quoted), unrefined, refined
+    assert cells[:2] == ["car-shadow", "40"] and cells[5] == cells[8] == "1", row
+    unrefined, refined = float(cells[6]), float(cells[9])
+    # measured: 0.675 unrefined, 0.713 refined
+    assert refined >= 0.69 and refined >= unrefined + 0.02, row
+    assert re.search(r"refined / unrefined seconds: [0-9.]+x", row)
 
 
 if __name__ == "__main__":
