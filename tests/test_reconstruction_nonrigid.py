@@ -115,7 +115,7 @@ def test_motion_priors_help(setup, solved, reprojection_only):
 
 def test_dense_depth_improves_over_prior(setup, solved):
     everywhere = np.ones_like(setup.dyn_mask)
-    # measured: prior 0.096 / 0.096 / 0.096 -> 0.025 / 0.030 / 0.024 (all / dynamic / static; static field)
+    # measured: prior 0.096 / 0.096 / 0.096 -> 0.026 / 0.030 / 0.025 (all / dynamic / static; static field)
     assert setup.absrel(solved.depth, everywhere) < 0.5 * setup.absrel(setup.prior, everywhere)
     assert setup.absrel(solved.depth, setup.dyn_mask) < 0.6 * setup.absrel(setup.prior, setup.dyn_mask)
     assert setup.absrel(solved.depth, ~setup.dyn_mask) < 0.5 * setup.absrel(setup.prior, ~setup.dyn_mask)
@@ -178,6 +178,7 @@ def test_static_field_corrects_a_structured_prior(setup):
     samples = nonrigid_ba.keep_prior_global_scale(nonrigid_ba.static_scales(st))
     legacy = nonrigid_ba.dense_depth(st, NonRigidConfig(), samples, [(np.zeros((0, 2)), np.zeros(0))] * T)
     before = absrel(np.zeros_like(prior))
-    # measured: prior 0.145, normalised convolution 0.077, field 0.044
+    # measured: prior 0.145, normalised convolution 0.077, field 0.056 (0.044 without point offsets:
+    # these static points are perfect, so their level is information too)
     assert field < 0.45 * before, (field, before)
     assert field < 0.85 * absrel(np.log(np.maximum(legacy, 1e-9) / np.maximum(prior, 1e-9))), field

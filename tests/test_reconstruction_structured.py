@@ -74,7 +74,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 COMMAND = ("python benchmarks/reconstruction_accuracy.py --prior structured --frames 30 50 --seeds 0 1 "
            "--strengths 0.05 0.15 0.25 --height {size} --real ../shared/data")
 #: (size arguments, with the KITTI sample, largest result / prior at any strength, at strengths >= 0.15)
-COMMANDS = [("96 --width 160", True, 1.1, 0.8), ("128 --width 224", False, 1.0, 0.7)]
+COMMANDS = [("96 --width 160", True, 0.9, 0.75), ("128 --width 224", False, 0.7, 0.55)]
 
 
 def _rows(text: str) -> list[list[str]]:
@@ -101,9 +101,9 @@ def test_documented_benchmark_commands_run_as_written(size, kitti, worst, strong
     for r in synthetic:
         ate, strength, prior, result = float(r[4].rstrip(" %")), float(r[2]), float(r[6]), float(r[7])
         assert ate < 2.0, r  # % of the path; measured 0.15-0.60
-        assert 0 < result < worst * prior, r  # measured at most 1.02 (96 x 160) and 0.95 (128 x 224)
+        assert 0 < result < worst * prior, r  # measured at most 0.79 (96 x 160) and 0.61 (128 x 224)
         if strength >= 0.15:
-            assert result < strong * prior, r  # measured at most 0.77 and 0.62
+            assert result < strong * prior, r  # measured at most 0.67 and 0.47
 
 
 def _field_samples(fields, H, W, n, noise, seed):
