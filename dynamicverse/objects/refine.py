@@ -6,20 +6,21 @@ a mover spills into its mask (a swan's reflection and wake, a surfer's spray), w
 non-rigid mover that move little are left out (a dancer's limbs). Each object's mask is refined
 from the frames, per object, on the grouping's working size:
 
-1. **Colour model over the whole video**: a joint RGB histogram (``BINS`` per channel) of the
+1. **Motion evidence** per frame: the mask times ``min(1, r / (refine_motion_frac x m))``,
+   ``r`` the residual magnitude, ``m`` its median over the object's pixels in that frame (what
+   moves less than the object's own pixels does is less likely to be it).
+2. **Colour model over the whole video**: a joint RGB histogram (``BINS`` per channel) of the
    object's pixels in every frame it is seen in, against one of a ring around it (its mask
-   dilated by ``refine_ring_px``, minus the mask); each object pixel counts with the weight
-   ``exp(-(e / refine_consistency_px)^2)``, ``e`` the forward-backward error of the flow there
-   (pixels; spray and water change from frame to frame and their flow does not come back, a
-   mover's does). ``P(object | colour)`` of the two (Laplace-smoothed) histograms.
-2. **Motion evidence** per frame: the mask times ``min(1, r / (refine_motion_frac x m))``, ``r`` the
-   residual magnitude, ``m`` its median over the object's pixels in that frame (what moves
-   less than the object's own pixels does is less likely to be it).
-3. **Score** ``(1 - w) x motion + w x P(object | colour)``, ``w`` = ``refine_colour_weight``, inside the
-   ring, edge-aware smoothed by a colour guided filter (He et al. 2013) of radius
-   ``refine_radius_px`` on the frame; the object is where the score exceeds 0.5. Steps 1-3 run
-   ``refine_iterations`` times, the colour model learnt again from the refined mask (the motion
-   evidence stays the grouping's).
+   dilated by ``refine_ring_px``, minus the mask); each object pixel counts with its motion
+   evidence times ``exp(-(e / refine_consistency_px)^2)``, ``e`` the forward-backward error
+   of the flow there (pixels; spray and water change from frame to frame and their flow does
+   not come back, a mover's does). ``P(object | colour)`` of the two (Laplace-smoothed)
+   histograms.
+3. **Score** ``(1 - w) x motion + w x P(object | colour)``, ``w`` = ``refine_colour_weight``,
+   inside the ring, edge-aware smoothed by a colour guided filter (He et al. 2013) of radius
+   ``refine_radius_px`` on the frame; the object is where the score exceeds 0.5. Steps 2-3 run
+   ``refine_iterations`` times, the colour model learnt again from the refined mask and its
+   ring (the motion evidence stays the grouping's).
 
 Several objects: each pixel goes to the object of highest score (over 0.5). The score is
 resized back to the video's size (bilinear) before the 0.5 cut, so the boundary is not the
@@ -121,7 +122,7 @@ def _object_scores(frames, codes, masks, magnitude, consistency, c: MotionConfig
         if masks[t].any():
             m = float(np.median(magnitude[t][masks[t]]))
             motion[t] = masks[t] * np.clip(magnitude[t] / max(c.refine_motion_frac * m, 1e-6), 0.0, 1.0)
-    weights = np.exp(-np.square(consistency / c.refine_consistency_px)).astype(np.float32)
+    weights = motion * np.exp(-np.square(consistency / c.refine_consistency_px)).astype(np.float32)
     current = masks
     for _ in range(int(c.refine_iterations)):
         zones = np.stack([cv2.dilate(m.astype(np.uint8), ring_kernel).astype(bool) if m.any() else m for m in current])
