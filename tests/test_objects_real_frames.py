@@ -109,12 +109,13 @@ def test_the_count_check_catches_fragmenting(excerpt):
     assert len(out["objects"]) > 3 and _best_iou(out["instance_mask"], truth) < 0.5
 
 
-BENCHMARK = "python benchmarks/objects_real.py --sequences car-shadow --unrefined --no-others"  # docs/annotations.md
+BENCHMARK = "python benchmarks/objects_real.py --sequences car-shadow --unrefined --no-others --repeat 3"  # docs/annotations.md
 
 
 def test_the_documented_benchmark_on_the_whole_car_shadow_sequence():
     """The command docs/annotations.md gives, run as written (``python`` being this
-    interpreter): the whole 40-frame sequence at 854 x 480, with and without the refinement."""
+    interpreter): the whole 40-frame sequence at 854 x 480, with and without the refinement,
+    three times each (median seconds)."""
     if not SHARED.is_dir():
         pytest.skip(f"{SHARED} is not here")
     root = Path(__file__).resolve().parents[1]
