@@ -8,6 +8,7 @@ import os
 import pickle
 
 import numpy as np
+import pytest
 
 from conftest import toy_scene
 from dynamicverse import open_dataset, write_dataset
@@ -82,3 +83,32 @@ def test_spawned_workers_read_the_same_items(tmp_path):
     for i in range(len(clips)):
         item = clips[i]
         assert torch.equal(got[(item["scene_id"], int(item["frame_index"][0]))], item["rgb"])
+
+
+def _mapped_catalog_files(root) -> set[str]:
+    """The dataset's catalog files this process has memory-mapped (``/proc/self/maps``)."""
+    catalog = os.path.join(os.path.realpath(root), "_catalog")
+    with open("/proc/self/maps") as f:
+        return {line.split()[-1] for line in f if line.rstrip().split()[-1].startswith(catalog)}
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="reads Linux's /proc/self/maps")
+def test_a_reader_keeps_few_catalog_files_mapped(tmp_path):
+    """What a DataLoader worker keeps of its catalog reads stays small whatever it read: at
+    most OPEN_PARTS frames parts mapped, and the scenes' objects files never (a batch of them
+    is read into memory that is freed), after reading every scene of a dataset of 12 shards."""
+    from dynamicverse.io import catalog
+
+    root = tmp_path / "ds"
+    write_dataset([toy_scene(f"s{i:02d}", num_frames=3, seed=i) for i in range(12)], root, max_shard_bytes=8_000)
+    for n in range(6):  # one scenes part (light and objects files) per commit
+        write_dataset([toy_scene(f"a{n}", num_frames=3, seed=100 + n)], root, mode="append")
+    clips = ClipDataset(root, 2)
+    ds = clips.view.dataset
+    assert len(ds.manifest["shards"]) >= 12 and len(ds.manifest["catalog"]["scenes"]) == 7
+    assert {clips[i]["scene_id"] for i in range(len(clips))} == set(ds.scene_ids)
+    for scene_id in ds.scene_ids:
+        assert ds.scene_info(scene_id).id == scene_id
+    mapped = _mapped_catalog_files(root)
+    assert not [m for m in mapped if m.endswith(".objects.arrow")], mapped
+    assert len([m for m in mapped if os.path.basename(m).startswith("frames-")]) <= catalog.OPEN_PARTS, mapped

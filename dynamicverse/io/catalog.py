@@ -17,6 +17,7 @@ rows ``[start_i, start_i + num_frames_i)`` (:attr:`SceneParts.frame_starts`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from collections import OrderedDict
@@ -27,9 +28,11 @@ from dynamicverse.errors import CatalogError, ShardError
 from dynamicverse.io import checks, fs, layout
 from dynamicverse.io.shared import SHARED_MEMORY, remove_quietly, shareable
 
-#: Frames parts kept open (memory-mapped, their columns decoded: ~1 MB each) per dataset handle;
-#: opening one again costs about a millisecond, so a worker keeps few.
-OPEN_PARTS = 4
+#: Frames parts kept open per dataset handle (memory-mapped, their offsets and sizes decoded,
+#: cameras viewed in place: ~0.3 MB mapped and ~0.1 MB decoded each for a shard of 800 frames);
+#: opening one again costs about a millisecond, so a worker keeps few (what it keeps is
+#: memory of its own: docs/performance.md, "Catalog at scale").
+OPEN_PARTS = 2
 #: The offset :meth:`FrameParts.member` gives a member the frame does not have (null in the catalog).
 ABSENT = -(1 << 62)
 #: Where a pickled :class:`SceneParts` puts its light table for its copies to memory-map.
@@ -37,9 +40,11 @@ ABSENT = -(1 << 62)
 HEAVY_SCENE_COLUMNS = ("objects", "provenance")
 
 
-def _verified_source(root: str, part: dict, verified: set | None = None):
-    """A pyarrow input of a catalog part (memory-mapped when local), its sha256 checked unless
-    its name is in ``verified`` (parts checked before; checked ones are added)."""
+def _verified_source(root: str, part: dict, verified: set | None = None, mapped: bool = True):
+    """A pyarrow input of a catalog part, its sha256 checked unless its name is in ``verified``
+    (parts checked before; checked ones are added). A local part is memory-mapped, or with
+    ``mapped=False`` read through a file handle into buffers of :func:`catalog_pool` (for a file
+    read a batch at a time: a mapped page a worker touched would stay its own while mapped)."""
     import pyarrow as pa
 
     if not layout.is_part_name(part["name"]):  # read_snapshot checks them; a part named otherwise is refused here too
@@ -52,13 +57,13 @@ def _verified_source(root: str, part: dict, verified: set | None = None):
             digest, source = hashlib.sha256(data).hexdigest(), pa.BufferReader(data)
         elif verified is not None and part["name"] in verified:
             fs.open_regular(path, root, CatalogError).close()
-            return path, pa.memory_map(path)
+            return path, pa.memory_map(path) if mapped else pa.OSFile(path, memory_pool=catalog_pool())
         else:
             from dynamicverse.io.tarshard import sha256_of
 
             with fs.open_regular(path, root, CatalogError) as f:
                 digest = sha256_of(f)
-            source = pa.memory_map(path)
+            source = pa.memory_map(path) if mapped else pa.OSFile(path, memory_pool=catalog_pool())
     except FileNotFoundError:
         raise CatalogError("catalog part is missing", file=path) from None
     if digest != expected:
@@ -68,14 +73,20 @@ def _verified_source(root: str, part: dict, verified: set | None = None):
     return path, source
 
 
+@functools.cache
 def catalog_pool():
     """The allocator of what reading the catalog allocates (a decompressed batch of scenes, a
-    frames part's columns): the system's, which gives large freed blocks back at once. Arrow's
-    default, mimalloc, keeps what was freed, so every DataLoader worker would hold the
-    high-water mark of its catalog reads (~6 MB a spawned worker at 1.4x10^7 frames)."""
+    frames part's columns, a batch read from a file): Arrow's jemalloc, which gives what a read
+    frees back to the system at once (its dirty-page decay is 0), so that a DataLoader worker does
+    not hold the high-water mark of its catalog reads. Arrow's default, mimalloc, keeps freed
+    pages (~6 MB a spawned worker at 1.4x10^7 frames); glibc's malloc, the fallback where pyarrow
+    has no jemalloc (e.g. on Windows), keeps ~1 MB a worker more than jemalloc (docs/performance.md)."""
     import pyarrow as pa
 
-    return pa.system_memory_pool()
+    try:
+        return pa.jemalloc_memory_pool()
+    except NotImplementedError:
+        return pa.system_memory_pool()
 
 
 class FrameParts:
@@ -357,8 +368,13 @@ def _camera_problems(table, K: np.ndarray, cam2world: np.ndarray, timestamp: np.
 def _fixed_list(column, n: int, shape: tuple[int, ...]) -> np.ndarray:
     import pyarrow.compute as pc
 
-    pool = catalog_pool()
-    flat = pc.list_flatten(column.combine_chunks(memory_pool=pool), memory_pool=pool) if n else column
+    if not n:
+        return np.zeros((0, *shape))
+    if column.num_chunks == 1:  # a part written as one batch: a view of the mapped file, no copy
+        flat = pc.list_flatten(column.chunk(0))
+    else:
+        pool = catalog_pool()
+        flat = pc.list_flatten(column.combine_chunks(memory_pool=pool), memory_pool=pool)
     return np.asarray(flat, dtype=np.float64).reshape(n, *shape)
 
 
@@ -455,7 +471,7 @@ class SceneParts:
 
         from dynamicverse.schemas.arrow import upgrade_scenes_table
 
-        path, source = _verified_source(self.root, entry, self._verified)
+        path, source = _verified_source(self.root, entry, self._verified, mapped=what != "heavy")
         try:
             if not entry["name"].endswith(".arrow"):
                 return path, upgrade_scenes_table(pq.read_table(source).combine_chunks())
