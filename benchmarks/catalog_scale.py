@@ -18,10 +18,12 @@ in a fresh process so that memory is its own:
 - ``merge``: ``merge([big dataset, a one-scene node output], out)``: seconds, and the bytes it
   wrote (everything else is hard-linked);
 - ``workers``: what the catalog costs the main process plus its DataLoader workers, 8 workers
-  against 1 (``fork`` and ``spawn``): their summed PSS after each worker read a few items,
-  minus the same with the one-shard dataset the big one was replicated from (the interpreter,
-  torch and decoding buffers of each worker are not the catalog's) (MB, ratio; medians of
-  ``--repeats`` runs: a worker's memory also holds what its allocators keep of what it read).
+  against 1 (``fork`` and ``spawn``), after each worker read ``ITEMS_PER_WORKER`` clips of
+  different shards and the epoch ended (nothing in flight): :func:`catalog_memory_mb` of them
+  all (PSS of anonymous memory and of the dataset's mapped files, dynamicverse's shared-memory
+  files counted whole), minus the same with the one-shard dataset the big one was replicated
+  from (the interpreter, torch and decoding buffers of each worker are not the catalog's) (MB,
+  ratio; medians of ``--repeats`` runs).
 
 Targets at 1.4x10^7 frames (issue 11): open <= 2 s and <= 300 MB; loader <= 2 s; first item
 <= 100 ms; append <= 2 s; 8 workers <= 1.5x one.
@@ -47,6 +49,8 @@ FRAMES_PER_SCENE = 136
 #: replica's scene ids (the others are symbolic links, never read): the items the probes read
 #: are drawn from those, spread over the whole catalog, and decode as real members.
 REAL_EVERY = 256
+#: Items each DataLoader worker of the memory probes reads (clips of different shards).
+ITEMS_PER_WORKER = 4
 
 
 def memory_mb(pid: int | str = "self") -> dict[str, float]:
@@ -58,6 +62,31 @@ def memory_mb(pid: int | str = "self") -> dict[str, float]:
             if len(parts) == 3 and parts[2] == "kB":
                 fields[parts[0].rstrip(":")] = int(parts[1]) / 1024
     return {"rss": fields["Rss"], "pss": fields["Pss"], "uss": fields["Private_Clean"] + fields["Private_Dirty"]}
+
+
+def catalog_memory_mb(pids, root: str) -> float:
+    """What main process ``pids[0]`` and its workers ``pids[1:]`` hold that can be the catalog's, MB: the PSS of
+    their anonymous memory (heap, allocator arenas, Python objects) and of the dataset's files
+    they map, plus dynamicverse's ``/dev/shm`` files (the arrays and scenes table that spawned
+    workers map) counted whole, once: a shared-memory file holds its pages whether mapped or
+    not, and the PSS of its mapped part depends on who touched which page. Left out: shared
+    libraries and Python's own files (their PSS moves with whatever other processes on the
+    machine map them) and other shared memory (torch's batch buffers, semaphores)."""
+    import glob
+
+    total = 0.0
+    for pid in pids:
+        kind = None
+        with open(f"/proc/{pid}/smaps", encoding="ascii", errors="replace") as f:
+            for line in f:
+                parts = line.split()
+                if "-" in parts[0] and not parts[0].endswith(":"):
+                    path = parts[5] if len(parts) > 5 else ""
+                    kind = "anon" if not path.startswith("/") else "catalog" if path.startswith(root + os.sep) else None
+                elif kind and parts[0] == "Pss:":
+                    total += int(parts[1]) / 1024
+    files = [f for f in glob.glob(os.path.join("/dev/shm", "dynamicverse-*")) if f"-{pids[0]}-" in os.path.basename(f)]
+    return total + sum(os.path.getsize(f) for f in files) / 2**20
 
 
 def write_base(root: str, scenes: int) -> None:
@@ -170,23 +199,23 @@ print(json.dumps(out))
 """
 
 WORKERS = r"""
-import json, sys, time
+import json, os, sys, time
 sys.path.insert(0, {bench!r})
-from catalog_scale import memory_mb, readable_clips
+from catalog_scale import catalog_memory_mb, readable_clips
 import torch
 from dynamicverse.loaders import ClipDataset, collate
-clips = ClipDataset({root!r}, clip_len=16)
-readable = readable_clips(clips, {per_shard})
-loader = torch.utils.data.DataLoader(clips, batch_size=1, num_workers={workers}, multiprocessing_context={context!r},
-                                     collate_fn=collate, persistent_workers=True, sampler=readable[::max(1, len(readable) // 64)].tolist())
-it = iter(loader)
-for _ in range(4 * {workers}):
-    next(it)
-time.sleep(3)  # let every worker finish the items it prefetches, so that each has read the same
-pids = [w.pid for w in it._workers]
-total = memory_mb()["pss"] + sum(memory_mb(p)["pss"] for p in pids)
-print(json.dumps({{"pss_mb": total, "workers": len(pids)}}))
-"""
+if __name__ == "__main__":
+    clips = ClipDataset({root!r}, clip_len=16)
+    readable = readable_clips(clips, {per_shard})
+    items = readable[::max(1, len(readable) // (ITEMS_PER_WORKER * {workers}))][:ITEMS_PER_WORKER * {workers}].tolist()
+    loader = torch.utils.data.DataLoader(clips, batch_size=1, num_workers={workers}, multiprocessing_context={context!r},
+                                         collate_fn=collate, persistent_workers=True, sampler=items)
+    it = iter(loader)
+    assert sum(1 for _ in it) == len(items)  # the epoch read to its end: each worker read its share, none is in flight
+    time.sleep(1)
+    pids = [os.getpid(), *(w.pid for w in it._workers)]
+    print(json.dumps({{"mb": catalog_memory_mb(pids, os.path.realpath({root!r})), "workers": len(pids) - 1}}))
+""".replace("ITEMS_PER_WORKER", str(ITEMS_PER_WORKER))
 
 
 def run_probe(code: str) -> dict:
@@ -249,11 +278,11 @@ def main() -> None:
         for context in () if args.no_workers else ("fork", "spawn"):
             cost = {}
             for workers in (1, 8):
-                runs = [(run_probe(WORKERS.format(bench=bench, root=root, workers=workers, context=context, per_shard=args.per_shard))["pss_mb"],
-                         run_probe(WORKERS.format(bench=bench, root=small, workers=workers, context=context, per_shard=args.per_shard))["pss_mb"])
+                runs = [(run_probe(WORKERS.format(bench=bench, root=root, workers=workers, context=context, per_shard=args.per_shard))["mb"],
+                         run_probe(WORKERS.format(bench=bench, root=small, workers=workers, context=context, per_shard=args.per_shard))["mb"])
                         for _ in range(args.repeats)]
                 cost[workers] = statistics.median(big - base for big, base in runs)
-                print(f"workers ({context}, {workers}): PSS of main + workers minus the same with the one-shard dataset, "
+                print(f"workers ({context}, {workers}): memory of main + workers (catalog_memory_mb) minus the same with the one-shard dataset, "
                       f"median of {len(runs)}: the catalog costs {cost[workers]:.0f} MB ("
                       + ", ".join(f"{big:.0f} - {base:.0f}" for big, base in runs) + ")")
             ratio = f"{cost[8] / cost[1]:.2f}x" if cost[1] > 10 else "(not measurable: the one-worker cost is within the noise)"
