@@ -146,6 +146,14 @@ def test_static_points_guard_the_refinement():
     wrong[3] *= np.exp(0.1)
     truth, off = flow_refine.point_disagreement(st, s.depth, wrong)
     assert truth.max() < 0.01 and off[3] > 0.08 and np.delete(off, 3).max() < 0.01, (truth, off)
+    # a point's own depth error (the same in every frame that sees it) does not count: each point
+    # moved along its ray from the first camera by a random 5 % (mean absolute log 0.04)
+    moved = st.static_points.copy()
+    centre = st.cam2world[0, :3, 3]
+    st.static_points = centre + (moved - centre) * np.exp(np.random.default_rng(0).normal(0, 0.05, len(moved)))[:, None]
+    truth, off = flow_refine.point_disagreement(st, s.depth, wrong)
+    assert truth.max() < 0.01 and off[3] > 0.08, (truth, off)  # measured 0.003, 0.093
+    st.static_points = moved
     flow_refine.run(st, FlowRefineConfig(max_frame_correction=np.inf))
     before, after = flow_refine.point_disagreement(st, s.input, st.depth)
     assert np.all(after <= before)
