@@ -316,7 +316,8 @@ def motion_objects(
             each once).
         shape: ``(T, H, W)`` of the video.
         config: the grouping's settings (:class:`MotionConfig`, every length in pixels of the
-            flow resized to ``work_side``; the instance masks are resized back, nearest).
+            flow resized to ``work_side``; the instance masks are resized back, nearest, or
+            their refinement's scores, bilinear).
         min_track_frames: objects seen in fewer frames are dropped (at most T is required).
         seed: RANSAC seed (frame pair ``t`` uses ``seed + t``).
         frames: (T, H, W, 3) uint8 RGB frames of the video: with ``config.refine`` each kept
@@ -358,6 +359,7 @@ def motion_objects(
     memory = np.zeros((H, W), dtype=np.int32)  # part index + 1 last seen at each pixel, in this frame
     age = np.zeros((H, W), dtype=np.int32)
     refine = c.refine and frames is not None
+    small = _frames_at(frames, (T, H0, W0), (W, H)) if refine else None
     residuals = np.zeros((T, H, W), np.float32) if refine else None
     consistency = np.full((T, H, W), np.inf, np.float32) if refine else None
     previous_forward = None
@@ -395,7 +397,6 @@ def motion_objects(
             memory[mask], age[mask] = k + 1, 0
     instance, objects = _objects(parts, find, (T, H, W), min_track_frames, c.persistence_frac, c.min_area_frac, c.min_confidence, c.high_px)
     if refine:
-        small = _frames_at(frames, (T, H0, W0), (W, H))
         return refine_instances(instance, small, residuals, consistency, (H0, W0), c), objects
     if (H, W) != (H0, W0):
         instance = np.stack([cv2.resize(m, (W0, H0), interpolation=cv2.INTER_NEAREST) for m in instance])
