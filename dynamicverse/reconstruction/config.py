@@ -253,10 +253,11 @@ class FlowRefineConfig:
     max_point_disagreement_growth: float | None = 1.0
     """A frame whose refined depth is more than this many times farther from the static points of
     static BA than its input depth (``flow_refine.point_disagreement``: mean absolute log
-    difference at the points' pixels) keeps its input depth: flow noise and camera errors are not
-    refinement (None: no check). Stage 4's static field is fitted to those same points, so this
-    leans toward refusing (docs/reconstruction.md, "Stage 5": 1.2 let the harmful corrections of
-    weak structured priors through)."""
+    difference at the points' pixels, less each point's mean over the frames that see it) keeps
+    its input depth: flow noise and camera errors are not refinement (None: no check). Stage 4's
+    static field is fitted to those same points, so this leans toward refusing
+    (docs/reconstruction.md, "Stage 5": 1.2 let the harmful corrections of weak structured priors
+    through)."""
     max_iterations: int = 30
     """Most solver iterations per round."""
 
