@@ -28,7 +28,7 @@ in a fresh process so that memory is its own:
 Targets at 1.4x10^7 frames (issue 11): open <= 2 s and <= 300 MB; loader <= 2 s; first item
 <= 100 ms; append <= 2 s; 8 workers <= 1.5x one.
 
-Usage: python benchmarks/catalog_scale.py [--frames 1000000] [--per-shard 6] [--keep DIR]
+Usage: python benchmarks/catalog_scale.py [--frames 1000000] [--per-shard 6] [--keep DIR] [--contexts fork spawn]
        python benchmarks/catalog_scale.py --frames 14000000      # the corpus' size (~6 GB of catalog)
 """
 
@@ -232,6 +232,8 @@ def main() -> None:
     parser.add_argument("--keep", help="build the dataset here and keep it (default: a temporary folder, removed)")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each workers' memory probe (medians)")
     parser.add_argument("--no-workers", action="store_true", help="skip the workers' memory probes (the slow part)")
+    parser.add_argument("--contexts", nargs="+", default=["fork", "spawn"], choices=["fork", "spawn", "forkserver"],
+                        help="DataLoader start methods the workers' probes use")
     parser.add_argument("--no-baseline", action="store_true", help="skip reading the whole frames catalog (memory: ~0.4 KB a frame)")
     args = parser.parse_args()
     bench = os.path.dirname(os.path.abspath(__file__))
@@ -275,7 +277,7 @@ def main() -> None:
         small = os.path.join(work, "small")
         if not os.path.exists(small):
             write_base(small, args.per_shard)
-        for context in () if args.no_workers else ("fork", "spawn"):
+        for context in () if args.no_workers else args.contexts:
             cost = {}
             for workers in (1, 8):
                 runs = [(run_probe(WORKERS.format(bench=bench, root=root, workers=workers, context=context, per_shard=args.per_shard))["mb"],
