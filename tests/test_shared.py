@@ -112,3 +112,33 @@ def test_a_reader_keeps_few_catalog_files_mapped(tmp_path):
     mapped = _mapped_catalog_files(root)
     assert not [m for m in mapped if m.endswith(".objects.arrow")], mapped
     assert len([m for m in mapped if os.path.basename(m).startswith("frames-")]) <= catalog.OPEN_PARTS, mapped
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/fd"), reason="reads Linux's /proc/self/fd")
+def test_a_reader_of_a_dataset_grown_by_appends_keeps_few_files_open(tmp_path, monkeypatch):
+    """One scenes part per commit: reading every scene of 13 commits, in two different orders,
+    gives the same rows and never holds more than OPEN_SCENE_FILES of their files open."""
+    from dynamicverse.io import catalog
+
+    monkeypatch.setattr(catalog, "OPEN_SCENE_FILES", 3)
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("s00", num_frames=2, seed=0)], root)
+    for n in range(1, 13):
+        write_dataset([toy_scene(f"s{n:02d}", num_frames=2, seed=n)], root, mode="append")
+    ds = open_dataset(root)
+    assert len(ds.manifest["catalog"]["scenes"]) == 13
+    catalog_dir = os.path.join(os.path.realpath(root), "_catalog")
+
+    def open_catalog_files() -> int:
+        fds = os.listdir("/proc/self/fd")
+        return sum(1 for fd in fds if os.path.realpath(f"/proc/self/fd/{fd}").startswith(catalog_dir))
+
+    first = {}
+    for scene_id in ds.scene_ids:
+        first[scene_id] = ds.scene_info(scene_id)
+        assert open_catalog_files() <= 3
+    for scene_id in reversed(ds.scene_ids):
+        info = ds.scene_info(scene_id)
+        assert info.id == scene_id and len(info.objects) == len(first[scene_id].objects)
+        assert [o.id for o in info.objects] == [o.id for o in first[scene_id].objects]
+        assert open_catalog_files() <= 3

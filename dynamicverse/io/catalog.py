@@ -33,6 +33,10 @@ from dynamicverse.io.shared import SHARED_MEMORY, remove_quietly, shareable
 #: opening one again costs about a millisecond, so a worker keeps few (what it keeps is
 #: memory of its own: docs/performance.md, "Catalog at scale").
 OPEN_PARTS = 2
+#: Scenes parts whose objects file a handle keeps open (least recently used closed first): a
+#: dataset grown by appends has one scenes part per commit, and a worker reading its scenes at
+#: random must not hold a file descriptor for each.
+OPEN_SCENE_FILES = 16
 #: The offset :meth:`FrameParts.member` gives a member the frame does not have (null in the catalog).
 ABSENT = -(1 << 62)
 #: Where a pickled :class:`SceneParts` puts its light table for its copies to memory-map.
@@ -419,7 +423,7 @@ class SceneParts:
 
         self.root, self.parts, self.schema = root, parts, schema
         self.light_names = [name for name in schema.names if name not in HEAVY_SCENE_COLUMNS]
-        self._files: dict[int, tuple] = {}
+        self._files: OrderedDict[int, tuple] = OrderedDict()
         self._verified: set[str] = set()
         tables = [self._light(i) for i in range(len(parts))]
         if not fs.is_url(root):  # check the local objects files now (a streamed hash), so that no item pays for it
@@ -438,7 +442,7 @@ class SceneParts:
         """Pickled (for a spawned DataLoader worker) without open files, and with the light
         table as the path of a shared-memory Arrow file that the copy memory-maps, so that
         spawned workers share one copy of it as forked ones do."""
-        return {**self.__dict__, "_files": {}, "light": self._shared_light() or self.light}
+        return {**self.__dict__, "_files": OrderedDict(), "light": self._shared_light() or self.light}
 
     def __setstate__(self, state: dict) -> None:
         import pyarrow as pa
@@ -491,11 +495,14 @@ class SceneParts:
         return table.select(self.light_names)
 
     def _heavy(self, part: int) -> tuple:
-        """``(path, IPC reader, first row of each batch)`` of a part's heavy file, opened once
-        (``reader`` is the whole table for a release-0.1 Parquet part)."""
+        """``(path, IPC reader, first row of each batch)`` of a part's heavy file, kept open for
+        the next rows (at most :data:`OPEN_SCENE_FILES`; ``reader`` is the whole table for a
+        release-0.1 Parquet part)."""
         import pyarrow as pa
 
-        if part not in self._files:
+        if part in self._files:
+            self._files.move_to_end(part)
+        else:
             entry = self.parts[part]
             path, reader = self._read(entry.get("heavy", entry), "heavy")
             if isinstance(reader, pa.Table):  # a release-0.1 part, its whole table
@@ -505,6 +512,8 @@ class SceneParts:
                 rows = [min(layout.SCENES_BATCH, int(entry["rows"]) - i * layout.SCENES_BATCH) for i in range(reader.num_record_batches)]
                 starts = np.cumsum([0, *rows], dtype=np.int64)
             self._files[part] = (path, reader, starts)
+            if len(self._files) > OPEN_SCENE_FILES:
+                self._files.popitem(last=False)
         return self._files[part]
 
     def full_row(self, position: int) -> dict:
