@@ -84,7 +84,7 @@ def test_one_real_mover_gives_one_object_that_matches_it(excerpt):
     seconds = time.perf_counter() - start
     instance = out["instance_mask"]
     assert instance.shape == truth.shape == (len(SOURCE_FRAMES), SIZE[1], SIZE[0])
-    # measured: 1 object (confidence 1.0), best IoU 0.75 with the appearance refinement (0.52
+    # measured: 1 object (confidence 1.0), best IoU 0.78 with the appearance refinement (0.52
     # without: the car's shadow moves with it and is not annotated); the full sequence at
     # 854 x 480 gives 1 object, IoU 0.71 (0.68 without)
     assert 1 <= len(out["objects"]) <= 3
@@ -95,7 +95,7 @@ def test_one_real_mover_gives_one_object_that_matches_it(excerpt):
 
 def test_the_appearance_refinement_is_what_delimits_the_car(excerpt):
     """The same frames without the refinement: the same object, its mask the grouping's (the
-    shadow and the smoothed residual's blur), so a lower IoU (measured 0.52 against 0.75)."""
+    shadow and the smoothed residual's blur), so a lower IoU (measured 0.52 against 0.78)."""
     refined, truth = _objects(excerpt, "motion")
     grouped, _ = _objects(excerpt, "motion", refine=False)
     assert len(grouped["objects"]) == len(refined["objects"])

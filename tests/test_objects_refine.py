@@ -11,7 +11,7 @@ import pytest
 from dynamicverse.errors import SchemaError
 from dynamicverse.objects.motion import motion_objects
 from dynamicverse.objects.motion_config import MotionConfig
-from dynamicverse.objects.refine import flow_consistency, guided_filter, refine_instances
+from dynamicverse.objects.refine import flow_consistency, guided_filter, refine_instances, stable_cut
 
 T, H, W = 8, 96, 128
 
@@ -66,19 +66,32 @@ def test_flow_consistency_is_zero_for_a_flow_and_its_inverse():
     assert np.isinf(flow_consistency(forward, -forward)[0, 0])
 
 
+def test_the_stable_cut_finds_the_plateau_between_two_groups_of_scores():
+    rng = np.random.default_rng(0)
+    spill, own, rest = rng.uniform(0.45, 0.62, 4000), rng.uniform(0.68, 1.0, 3000), rng.uniform(0.0, 0.45, 9000)
+    cut = stable_cut([spill[:2000], np.concatenate([spill[2000:], own, rest])], 0.75)
+    assert 0.62 < cut < 0.68
+    assert stable_cut([spill, own], 0.5) == 0.5  # the range is the cut alone
+    assert stable_cut([np.linspace(0, 1, 10001)], 0.75) == 0.5  # steady: no plateau inside the range
+    assert stable_cut([], 0.75) == 0.5
+
+
 def test_the_refinement_cuts_the_spill_and_fills_the_missed_wedge():
     frames, truth, grouped, magnitude = _scene()
     consistency = np.zeros((T, H, W), np.float32)
     refined = refine_instances(grouped.astype(np.uint16), frames, magnitude, consistency, (H, W))
     assert refined.dtype == np.uint16 and refined.shape == (T, H, W) and set(np.unique(refined)) == {0, 1}
-    # measured: IoU 0.39 before, 0.88 after (0.44 from the motion evidence alone: the colour
-    # model is what cuts the band and fills the wedge)
+    # measured: IoU 0.39 before, 1.00 after; 0.88 cut at 0.5 rather than at the most stable
+    # threshold (the band's scores sit below the disk's); 0.44 from the motion evidence
+    # alone (the colour model is what cuts the band and fills the wedge)
     before, after = _iou(grouped, truth), _iou(refined == 1, truth)
-    assert before < 0.6 and after > 0.85, (before, after)
+    assert before < 0.6 and after > 0.95, (before, after)
+    fixed = refine_instances(grouped.astype(np.uint16), frames, magnitude, consistency, (H, W), MotionConfig(refine_max_cut=0.5))
+    assert 0.8 < _iou(fixed == 1, truth) < 0.92
     motion_only = refine_instances(grouped.astype(np.uint16), frames, magnitude, consistency, (H, W), MotionConfig(refine_colour_weight=0.0))
     assert _iou(motion_only == 1, truth) < 0.6
     # at twice the size (the grouping's working size is half the video's) the masks come back
-    # at the video's size, as good (measured 0.89)
+    # at the video's size, as good
     big = refine_instances(grouped.astype(np.uint16), frames, magnitude, consistency, (2 * H, 2 * W))
     assert big.shape == (T, 2 * H, 2 * W) and abs(_iou(big[:, ::2, ::2] == 1, truth) - after) < 0.02
 

@@ -102,7 +102,7 @@ def test_motion_segmentation_of_epipolar_masks(tmp_path):
     assert np.mean([s["mean_best_iou"] for s in scores]) > 0.5
     assert np.mean([s["mean_id_stability"] for s in scores]) > 0.8
     assert all(s["num_predicted"] <= 4 for s in scores)  # noise regions are dropped
-    # measured (motion grouping, refined): best IoU 0.57 / 0.65 (0.50 / 0.59 unrefined), id
+    # measured (motion grouping, refined): best IoU 0.56 / 0.65 (0.50 / 0.59 unrefined), id
     # stability 0.69 / 0.75: these blobs move under a pixel a frame at 224 px wide and touch
     # each other
     print([round(s["mean_best_iou"], 3) for s in grouped], [round(s["mean_id_stability"], 3) for s in grouped])

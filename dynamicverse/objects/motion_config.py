@@ -83,6 +83,9 @@ class MotionConfig:
     refine_consistency_px: float = 1.0
     """Refinement: the object's pixels count in its colour model with the weight
     ``exp(-(e / this)^2)``, ``e`` the flow's forward-backward error, pixels."""
+    refine_max_cut: float = 0.75
+    """Refinement: each object's scores are cut at their most stable threshold in
+    ``[0.5, this]`` (:func:`dynamicverse.objects.refine.stable_cut`); 0.5: always at 0.5."""
 
     def __post_init__(self) -> None:
         for name in ("high_px", "low_px", "high_frac", "low_frac", "coherence", "persistence_frac", "min_area_frac", "refine_motion_frac", "refine_consistency_px"):
@@ -94,6 +97,8 @@ class MotionConfig:
             raise ValueError(f"motion.min_confidence must be in [0, 1], got {self.min_confidence}")
         if not 0 <= self.refine_colour_weight <= 1:
             raise ValueError(f"motion.refine_colour_weight must be in [0, 1], got {self.refine_colour_weight}")
+        if not 0.5 <= self.refine_max_cut < 1:
+            raise ValueError(f"motion.refine_max_cut must be in [0.5, 1), got {self.refine_max_cut}")
         for name in ("min_part_px", "merge_px", "link_px", "max_missing", "max_gap", "refine_ring_px", "refine_radius_px", "refine_iterations"):
             least = 1 if name in ("min_part_px", "max_gap", "refine_ring_px", "refine_iterations") else 0
             if int(getattr(self, name)) < least:

@@ -21,9 +21,14 @@ from the frames, per object, on the grouping's working size:
    ``refine_radius_px`` on the frame; the object is where the score exceeds 0.5. Steps 2-3 run
    ``refine_iterations`` times, the colour model learnt again from the refined mask and its
    ring (the motion evidence stays the grouping's).
+4. **The most stable cut** (:func:`stable_cut`): the last round's scores are cut at the
+   threshold in ``[0.5, refine_max_cut]`` (steps of ``CUT_STEP``) where the object's area over
+   the whole video shrinks least per step, a plateau between the object's own scores and those
+   of what spills into it (a wake or spray that moves with it and looks a little like it);
+   where the area shrinks least at an end of the range there is no plateau and the cut is 0.5.
 
-Several objects: each pixel goes to the object of highest score (over 0.5). The score is
-resized back to the video's size (bilinear) before the 0.5 cut, so the boundary is not the
+Several objects: each pixel goes to the object whose score is highest over its cut. The score
+is resized back to the video's size (bilinear) before the cut, so the boundary is not the
 working size's staircase. Deterministic. Conventions: frames (T, H, W, 3) uint8 RGB; masks and
 maps (T, H, W) in each frame's pixels; flow (H, W, 2) ``(du, dv)`` pixels.
 """
@@ -35,12 +40,14 @@ import numpy as np
 
 from dynamicverse.objects.motion_config import MotionConfig
 
-__all__ = ["colour_codes", "colour_posterior", "flow_consistency", "guided_filter", "refine_instances"]
+__all__ = ["colour_codes", "colour_posterior", "flow_consistency", "guided_filter", "refine_instances", "stable_cut"]
 
 #: Histogram bins per RGB channel of the colour model.
 BINS = 16
 #: Regularisation of the guided filter (image in [0, 1]).
 GUIDED_EPS = 1e-3
+#: Step of the thresholds :func:`stable_cut` tries.
+CUT_STEP = 0.025
 
 
 def flow_consistency(forward: np.ndarray, backward: np.ndarray) -> np.ndarray:
@@ -148,6 +155,22 @@ def _object_scores(frames, codes, masks, magnitude, consistency, c: MotionConfig
     return scores
 
 
+def stable_cut(scores: list[np.ndarray], highest: float) -> float:
+    """The threshold in ``[0.5, highest]`` (steps of ``CUT_STEP``) where the pixels of
+    ``scores`` (arrays of one object's scores, any shapes: its frames) above it are fewest to
+    go per step, relative to their number: the middle of the flattest step of the area curve;
+    0.5 when the flattest step is the first or the last one (no plateau inside the range) or
+    the range holds fewer than three steps."""
+    grid = np.arange(0.5, float(highest) + 1e-9, CUT_STEP)
+    if len(grid) < 4:
+        return 0.5
+    values = np.sort(np.concatenate([np.ravel(s) for s in scores])) if scores else np.zeros(0)
+    above = (len(values) - np.searchsorted(values, grid, side="right")).astype(np.float64)
+    drop = (above[:-1] - above[1:]) / np.maximum((above[:-1] + above[1:]) / 2, 1.0)
+    i = int(np.argmin(drop))
+    return float((grid[i] + grid[i + 1]) / 2) if 0 < i < len(drop) - 1 else 0.5
+
+
 def refine_instances(
     instance: np.ndarray,
     frames: np.ndarray,
@@ -176,18 +199,20 @@ def refine_instances(
     H, W = (int(n) for n in out_size)
     h, w = instance.shape[1:]
     codes = colour_codes(frames)
-    best = np.full((T, H, W), 0.5, np.float32)
+    best = np.zeros((T, H, W), np.float32)  # each pixel's highest score over its object's cut
     out = np.zeros((T, H, W), np.uint16)
     sy, sx = H / h, W / w
     for k in range(1, int(instance.max()) + 1):
-        for t, item in enumerate(_object_scores(frames, codes, instance == k, magnitude, consistency, c)):
+        items = _object_scores(frames, codes, instance == k, magnitude, consistency, c)
+        cut = stable_cut([item[1] for item in items if item is not None], c.refine_max_cut)
+        for t, item in enumerate(items):
             if item is None:
                 continue
             (rows, cols), score = item
             # the box in the video's pixels, the score resized onto it
             y0, y1 = int(round(rows.start * sy)), int(round(rows.stop * sy))
             x0, x1 = int(round(cols.start * sx)), int(round(cols.stop * sx))
-            big = cv2.resize(score, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+            big = cv2.resize(score, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR) - np.float32(cut)
             region = best[t, y0:y1, x0:x1]
             wins = big > region
             region[wins] = big[wins]
