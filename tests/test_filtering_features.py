@@ -119,6 +119,51 @@ def test_motion_smoothness_does_not_depend_on_speed():
     assert F.motion_smoothness(slow) > 0.99 and F.motion_smoothness(fast) > 0.99
 
 
+@pytest.mark.parametrize("motion", ["rotation", "orbit", "translation"])
+def test_motion_smoothness_from_the_frames_drops_with_camera_shake(motion):
+    """Before the reconstruction (no cameras) the homography chain ranks the same renders as
+    the cameras do: smooth above lightly shaken above mostly shaken, which nears 1 / (1 + 3)."""
+    world = build_world(3, 16, 96, 128, camera_motion=motion)
+    smooth = world.cam2world.copy()
+    values = []
+    for sigma in (0.0, 0.003, 0.03):
+        world.cam2world = jitter(smooth, sigma)
+        frames = np.stack([world.render(i)["rgb"] for i in range(16)])
+        report = F.compute_features(F.VideoClip(frames, np.arange(16)), ["motion_smoothness"])
+        assert report.methods["motion_smoothness"] == "homography_chain_jerk:dis:medium"
+        values.append(report.values["motion_smoothness"])
+    assert values[0] > 0.6 and values[0] > values[1] > values[2]
+    assert values[2] < 0.3
+
+
+def _warped(homographies, size=(360, 480)) -> np.ndarray:
+    """(N, H, W, 3) views of one textured plane through the given (N, 3, 3) homographies."""
+    rng = np.random.default_rng(0)
+    texture = cv2.resize((rng.random((175, 225, 3)) * 255).astype(np.uint8), (900, 700), interpolation=cv2.INTER_CUBIC)
+    return np.stack([cv2.warpPerspective(texture, H, (size[1], size[0])) for H in homographies])
+
+
+def test_image_motion_jerkiness_of_known_homographies():
+    """Pans and zooms at constant speed measure ~0, whatever the speed; white-noise shake ~3."""
+    rng = np.random.default_rng(1)
+
+    def shift(x, y):
+        return np.array([[1, 0, x], [0, 1, y], [0, 0, 1.0]])
+
+    def zoom(s):
+        return np.array([[s, 0, 240 * (1 - s)], [0, s, 180 * (1 - s)], [0, 0, 1.0]])
+
+    slow = [shift(-100 - 3 * t, -100) for t in range(12)]
+    fast = [shift(-100 - 12 * t, -100 - 2 * t) for t in range(12)]
+    zooming = [zoom(1 + 0.02 * t) @ shift(-100, -100) for t in range(12)]
+    shaking = [shift(-100 + rng.normal(0, 2), -100 + rng.normal(0, 2)) for _ in range(12)]
+    for smooth in (slow, fast, zooming):
+        assert F.image_motion_jerkiness(_warped(smooth)) < 0.05
+    assert 2.0 < F.image_motion_jerkiness(_warped(shaking)) < 4.0
+    with pytest.raises(ValueError, match="at least 4 frames"):
+        F.image_motion_jerkiness(_warped(slow[:3]))
+
+
 def test_motion_smoothness_needs_four_frames():
     with pytest.raises(ValueError, match="at least 4 frames"):
         F.motion_jerkiness(np.tile(np.eye(4), (3, 1, 1)))
@@ -202,9 +247,12 @@ def test_focal_reestimates_recover_a_zoom_hidden_behind_a_shared_focal_length(ro
 def test_features_without_depth_or_cameras_are_missing_with_a_reason(room):
     clip = F.VideoClip(room[0], np.arange(6))
     report = F.compute_features(clip)
-    assert set(report.values) <= {"blur", "distortion"} and "blur" in report.values
-    assert set(report.missing) >= {"proximal_depth", "focal_stability", "motion_smoothness"}
-    assert "no depth" in report.missing["proximal_depth"] and "no cameras" in report.missing["motion_smoothness"]
+    assert set(report.values) <= {"blur", "distortion", "motion_smoothness"} and "blur" in report.values
+    assert set(report.missing) >= {"proximal_depth", "focal_stability"}
+    assert "no depth" in report.missing["proximal_depth"]
+    assert report.methods["motion_smoothness"] == "homography_chain_jerk:dis:medium"  # from the frames
+    three = F.compute_features(F.VideoClip(room[0][:3], np.arange(3)), ["motion_smoothness"])
+    assert three.missing == {"motion_smoothness": "fewer than 4 frames"}
 
 
 def test_compute_features_rejects_unknown_names(room):

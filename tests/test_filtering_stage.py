@@ -93,6 +93,8 @@ def test_config_checks_its_values():
         PrefilterConfig(judge_frames=0)
     with pytest.raises(ValueError, match=r"rules: \['proximal_depth'\] are not frame-only features"):
         PrefilterConfig(rules={"proximal_depth": 0.5})
+    with pytest.raises(ValueError, match=r"rules: \['motion_smoothness'\] are not frame-only features whose 1 is the bad end"):
+        PrefilterConfig(rules={"motion_smoothness": 0.5})  # measured before the reconstruction, but 1 is smooth
     with pytest.raises(ValueError, match="rules.blur must be a feature value in \\[0, 1\\]"):
         PrefilterConfig(rules={"blur": 2})
     with pytest.raises(ConfigError, match=r"filter.judge: unknown key \(filter.judge moved to prefilter.judge\)"):
@@ -219,8 +221,14 @@ def test_the_prefilter_rule_excludes_a_blurred_video_before_the_reconstruction(t
 def test_the_filter_takes_the_prefilters_features_as_measured(scene_and_artefacts):
     scene, artefacts = scene_and_artefacts
     pre = PrefilterStage().run(SceneView(scene, artefacts))
-    assert set(pre["prefilter"]["features"]) == {"blur"} and pre["prefilter"]["verdict"]["keep"]  # no straight edges: no distortion
+    # no straight edges: no distortion; the camera's motion from the frames' homography chain
+    assert set(pre["prefilter"]["features"]) == {"blur", "motion_smoothness"} and pre["prefilter"]["verdict"]["keep"]
+    assert pre["prefilter_sources"]["quality.features.motion_smoothness"].startswith("homography_chain_jerk:")
+    out = FilterStage().run(SceneView(scene, {**artefacts, **pre}))
+    assert out["quality"]["features"]["motion_smoothness"] == pre["prefilter"]["features"]["motion_smoothness"]
+    assert out["quality_sources"]["quality.features.motion_smoothness"].startswith("homography_chain_jerk:")
     marked = {**pre, "prefilter": {**pre["prefilter"], "features": {"blur": 0.123}}}  # a value the filter would not compute
     out = FilterStage().run(SceneView(scene, {**artefacts, **marked}))
     assert out["quality"]["features"]["blur"] == 0.123 and "motion_smoothness" in out["quality"]["features"]
     assert out["quality_sources"]["quality.features.blur"] == pre["prefilter_sources"]["quality.features.blur"]
+    assert out["quality_sources"]["quality.features.motion_smoothness"] == "cam2world_jerk"  # not measured before: from the cameras

@@ -11,6 +11,8 @@ feature                   measures                                 1 means
 ``focal_stability``       spread of the per-frame focal length     constant focal length
 ``blur``                  variance of the Laplacian (log scale)    blurred
 ``motion_smoothness``     camera jerk relative to camera speed     smooth camera motion
+                          (from the cameras, or before the
+                          reconstruction from a homography chain)
 ``distortion``            lens distortion that bends straight      strongly non-perspective
                           lines (plumb-line estimate)
 ========================  ======================================  =====================
@@ -48,6 +50,8 @@ FLOW_SHORT_SIDE = 240
 #: Per-frame motion below these is treated as no motion (metres, radians per frame).
 MOTION_EPS_M = 1e-3
 MOTION_EPS_RAD = 1e-3
+#: Per-frame image motion below this is treated as no motion (fraction of the image diagonal).
+IMAGE_MOTION_EPS = 1e-3
 #: Division-model coefficients searched by the plumb-line estimate, and the one where
 #: ``distortion`` is ``1 - exp(-1)``.
 DISTORTION_LAMBDAS = np.round(np.arange(-0.8, 0.4001, 0.025), 3)
@@ -409,12 +413,58 @@ def motion_smoothness(cam2world: np.ndarray) -> float:
     return 1.0 / (1.0 + motion_jerkiness(cam2world))
 
 
+def image_motion_jerkiness(frames: np.ndarray, flow_model=None, *, max_points: int = 2000) -> float:
+    """Jerk of the image motion relative to its speed, from (N, H, W, 3) uint8 frames alone (no
+    cameras): what :func:`motion_jerkiness` measures, seen through a chain of homographies.
+
+    Each consecutive pair's homography ``H_k`` (frame k -> k + 1) is fitted with RANSAC to the
+    forward-backward-consistent flow of a grid of at most ``max_points`` pixels
+    (:func:`_flow_matches`, frames shrunk to ``FLOW_SHORT_SIDE``); its motion ``v_k`` is the
+    displacement it gives a 3 x 3 grid of image points, in units of the image diagonal (a pair
+    with fewer than 8 matches counts as no motion). Returns
+    ``mean |d2 v| / (mean |v| + IMAGE_MOTION_EPS)``, the form of :func:`motion_jerkiness`'s
+    rotation term: about 0 for a smooth pan, tilt, zoom or dolly (any speed), about 3 for a
+    camera that only shakes. A homography is exact for a rotating or zooming camera and for a
+    planar scene, and the dominant motion otherwise; moving objects are RANSAC's outliers.
+
+    Raises:
+        ValueError: fewer than 4 frames (no second difference of the motion).
+    """
+    import cv2
+
+    if len(frames) < 4:
+        raise ValueError(f"motion smoothness needs at least 4 frames, got {len(frames)}")
+    flow_model = flow_model or _default_flow()
+    H, W = frames.shape[1:3]
+    scale = min(1.0, FLOW_SHORT_SIDE / min(H, W))
+    small = [_resize(frame, scale) for frame in frames]
+    h, w = small[0].shape[:2]
+    step = max(1, int(np.ceil(np.sqrt(h * w / max_points))))
+    grid = np.stack(np.mgrid[step // 2 : w : step, step // 2 : h : step].reshape(2, -1), 1).astype(np.float64)
+    probes = np.stack(np.meshgrid(np.linspace(0.1, 0.9, 3) * (w - 1), np.linspace(0.1, 0.9, 3) * (h - 1)), -1).reshape(-1, 1, 2)
+    motion = np.zeros((len(frames) - 1, probes.shape[0], 2))
+    for k in range(len(frames) - 1):
+        target, ok = _flow_matches(flow_model, small[k], small[k + 1], grid)
+        if ok.sum() >= 8:
+            homography, _ = cv2.findHomography(grid[ok], target[ok], cv2.RANSAC, 1.0)
+            if homography is not None:
+                motion[k] = cv2.perspectiveTransform(probes, homography)[:, 0] - probes[:, 0]
+    v = motion.reshape(len(motion), -1) / np.hypot(h, w)
+    speed = np.linalg.norm(v, axis=1) / np.sqrt(probes.shape[0])
+    jerk = np.linalg.norm(np.diff(v, n=2, axis=0), axis=1) / np.sqrt(probes.shape[0])
+    return float(jerk.mean() / (speed.mean() + IMAGE_MOTION_EPS))
+
+
 def _motion_smoothness(clip: VideoClip, flow_model) -> tuple[float | str, str]:
-    if clip.cam2world is None:
-        return "the video has no cameras", ""
-    if len(clip.cam2world) < 4:
+    """From the cameras when the clip has them, else from the frames (before reconstruction)."""
+    if clip.cam2world is not None:
+        if len(clip.cam2world) < 4:
+            return "fewer than 4 frames", ""
+        return motion_smoothness(clip.cam2world), "cam2world_jerk"
+    if len(clip.frames) < 4:
         return "fewer than 4 frames", ""
-    return motion_smoothness(clip.cam2world), "cam2world_jerk"
+    flow_model = flow_model or _default_flow()
+    return 1.0 / (1.0 + image_motion_jerkiness(clip.frames, flow_model)), f"homography_chain_jerk:{_flow_name(flow_model)}"
 
 
 # -- non-perspective distortion -----------------------------------------------------------

@@ -3,8 +3,8 @@
 ``prefilter`` (:class:`PrefilterStage`, first after ``curate``) judges the curated video
 itself, so that an unusable one costs no moving-object recovery and no reconstruction (the
 paper applies its VLM judgement "before reconstruction"): the features that need only the
-frames (``blur``, ``distortion``), checked against :attr:`PrefilterConfig.rules`, and the
-optional VLM judgement. It outputs ``prefilter`` (``{"features": {name: value}, "verdict":
+frames (``blur``, ``distortion``, ``motion_smoothness`` from a homography chain), the first two
+checked against :attr:`PrefilterConfig.rules`, and the optional VLM judgement. It outputs ``prefilter`` (``{"features": {name: value}, "verdict":
 {"keep", "reasons"}}``), ``prefilter_sources`` (provenance) and, when it drops the scene,
 ``excluded``.
 
@@ -25,8 +25,11 @@ blurred past ``blur`` 0.95 (a Laplacian variance below ~12 grey levels squared: 
 the six DAVIS-2016 samples blurred by a Gaussian of sigma 2 px or more; their sharp frames
 score 0.0-0.49, motion-blurred motocross-jump the 0.49) is excluded. ``distortion`` has no
 default rule: the plumb-line estimate measures a Tears of Steel clip, a rectilinear film, at
-0.93. ``filter`` runs after ``reconstruct``: it reads the cameras, depth and dynamic masks, and
-takes the prefilter's features as computed.
+0.93; nor ``motion_smoothness`` (its value 1 is the good end; the six DAVIS-2016 samples score
+in docs/filtering.md). ``filter`` runs after ``reconstruct``: it reads the cameras, depth and
+dynamic masks, and takes the prefilter's features as computed (so the pipeline's
+``motion_smoothness`` is the frames' one; ``dynamicverse filter`` on a written dataset measures
+it from the cameras).
 """
 
 from __future__ import annotations
@@ -40,10 +43,12 @@ from dynamicverse.filtering.catalog import quality_sources
 from dynamicverse.filtering.features import FEATURE_NAMES, clip_facts, compute_features, load_clip, sample_indices
 from dynamicverse.pipeline.artefacts import EXCLUDED, SOURCE, SceneView, Stage
 
-__all__ = ["FRAME_FEATURES", "FilterConfig", "FilterStage", "PrefilterConfig", "PrefilterStage"]
+__all__ = ["FRAME_FEATURES", "RULE_FEATURES", "FilterConfig", "FilterStage", "PrefilterConfig", "PrefilterStage"]
 
 #: The quality features computed from the frames alone (no cameras or depth): the prefilter's.
-FRAME_FEATURES = ("blur", "distortion")
+FRAME_FEATURES = ("blur", "distortion", "motion_smoothness")
+#: The frame-only features whose value 1 is the bad end, which :attr:`PrefilterConfig.rules` may bound.
+RULE_FEATURES = ("blur", "distortion")
 
 
 @dataclass
@@ -138,7 +143,7 @@ class PrefilterConfig:
     """Filtering before the reconstruction: frame-only features against rules, and the VLM judgement."""
 
     rules: dict = field(default_factory=lambda: {"blur": 0.95})
-    """The largest value of each frame-only feature (:data:`FRAME_FEATURES`, in [0, 1], 1 the
+    """The largest value of each of :data:`RULE_FEATURES` (frame-only features in [0, 1], 1 the
     bad end) a video may have; one past its rule excludes the video before the reconstruction.
     The default is the documented blur rule of the module docstring; ``{}`` keeps every video."""
     max_frames: int = 16
@@ -162,9 +167,9 @@ class PrefilterConfig:
 
     def __post_init__(self) -> None:
         self.rules = dict(self.rules)
-        unknown = sorted(set(self.rules) - set(FRAME_FEATURES))
+        unknown = sorted(set(self.rules) - set(RULE_FEATURES))
         if unknown:
-            raise ValueError(f"rules: {unknown} are not frame-only features; expected some of {list(FRAME_FEATURES)}")
+            raise ValueError(f"rules: {unknown} are not frame-only features whose 1 is the bad end; expected some of {list(RULE_FEATURES)}")
         for name, limit in self.rules.items():
             if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not 0 <= limit <= 1:
                 raise ValueError(f"rules.{name} must be a feature value in [0, 1], got {limit!r}")
