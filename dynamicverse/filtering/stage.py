@@ -187,7 +187,7 @@ class PrefilterStage(Stage):
     name = "prefilter"
     inputs = (SOURCE, "frame_indices")
     outputs = ("prefilter", "prefilter_sources", EXCLUDED)
-    version = 1
+    version = 2  # 2: motion_smoothness from the frames
     cacheable = True
     config_class: ClassVar[type] = PrefilterConfig
 
