@@ -27,6 +27,7 @@ from dynamicverse.models import (
     get_flow_model,
     get_tracker,
 )
+from dynamicverse.models.tracker import auto_window
 from dynamicverse.reconstruction.state import Tracks
 from dynamicverse.synthetic import OBJECT_CODE, make_scene
 
@@ -187,9 +188,10 @@ def test_lk_tracks_are_accurate(scene, lk_tracks):
     assert isinstance(tracks, Tracks) and tracks.uv.dtype == np.float32 and tracks.uv.shape[1] == T
     assert len(tracks) > 300 and tracks.visible.sum() > 3000
     r = _errors(world, frames, tracks, seed_of)
-    # measured: median 0.27 px over all visible observations (static and moving, 1-19 frames
-    # from the seed; p90 1.1), 0.14 px one frame from the seed, 0.25 px on visible static points
-    # (on "busy": 0.48, 0.20, 0.40).
+    # measured (the automatic 17-px window at this size): median 0.26 px over all visible
+    # observations (static and moving, 1-19 frames from the seed; p90 1.1), 0.15 px one frame
+    # from the seed, 0.23 px on visible static points (on "busy": 0.45, 0.21, 0.38; with the
+    # earlier fixed 21-px window 0.27, 0.14, 0.25 and 0.48, 0.20, 0.40).
     assert np.median(r[:, 0]) < 0.4, np.median(r[:, 0])
     assert np.median(r[r[:, 4] == 1, 0]) < 0.2
     static = (r[:, 1] == 1) & (r[:, 2] == 0)
@@ -219,9 +221,10 @@ def test_lk_drops_occluded_and_offscreen_points(busy, lk_busy):
     tracks, seed_of = lk_busy
     r = _errors(world, frames, tracks, seed_of)
     bg = r[:, 1] == 1
-    # measured: 4.4% of visible background observations are occluded or off-screen in truth,
-    # 0.8% land on a moving object's pixels; without the checks (huge fb threshold, no
-    # appearance check) 18% and 4.1% (on "scene": 0.9% / 0.5% against 3.7% / 2.5%).
+    # measured: 4.7% of visible background observations are occluded or off-screen in truth,
+    # 1.1% land on a moving object's pixels; without the checks (huge fb threshold, no
+    # appearance check) 19% and 4.3% (on "scene": 1.1% / 0.5%; with the earlier fixed 21-px
+    # window 4.4% / 0.8% against 18% / 4.1%).
     assert r[bg, 2].mean() < 0.08
     assert r[bg, 3].mean() < 0.02
     loose, loose_seed = LucasKanadeTracker(fb_threshold_px=1e6, ncc_threshold=None).track_with_seeds(rgb)
@@ -255,6 +258,36 @@ def test_lk_deterministic_options_and_validation(scene, lk_tracks):
             LucasKanadeTracker(**bad)
     with pytest.raises(SchemaError):
         LucasKanadeTracker().track(rgb.astype(np.float32))
+
+
+def test_lk_window_follows_the_image_size_unless_set():
+    # 2/15 of the shorter side, odd, within [7, 21]: the 436 x 1024 benchmark keeps the old fixed 21
+    sizes = ((32, 48), (64, 64), (96, 160), (128, 224), (146, 320), (147, 320), (436, 1024), (1024, 436))
+    assert [auto_window(h, w) for h, w in sizes] == [7, 9, 13, 17, 19, 21, 21, 21]
+    auto, fixed = LucasKanadeTracker(), LucasKanadeTracker(window=21)
+    assert auto.window is None and auto.window_for(96, 160) == 13 and fixed.window_for(96, 160) == 21
+    assert get_tracker("lucas_kanade", window=13).window_for(436, 1024) == 13  # the pipeline's tracker_options
+    s = make_scene(0, 30, 96, 160, 1, camera_motion="orbit", nonrigid=False)
+    frames = [s.frames[i] for i in range(30)]
+    rgb = np.stack([f.rgb for f in frames])
+    small = auto.track_with_seeds(rgb)
+    np.testing.assert_array_equal(small[0].uv, LucasKanadeTracker(window=13).track(rgb).uv)
+    # static points 15+ frames from their seed: median error 0.40 px with the 13-px window,
+    # 0.54 px with 21 px (seed 1: 0.53 / 0.66); the 21-px window also biases the focal length
+    # of the reconstruction (docs/reconstruction.md, "Structured depth priors")
+    errors = []
+    for tracks, seed_of in (small, fixed.track_with_seeds(rgb)):
+        far = []
+        for seed in np.unique(seed_of):
+            sel = np.nonzero(seed_of == seed)[0]
+            u0 = np.round(tracks.uv[sel, seed]).astype(int)
+            for t in range(30):
+                if abs(t - seed) >= 15:
+                    c = s.frames.world.correspondences(int(seed), t)
+                    vis = tracks.visible[sel, t] & (c["surface"][u0[:, 1], u0[:, 0]] < OBJECT_CODE)
+                    far.append(np.linalg.norm(tracks.uv[sel, t] - c["uv"][u0[:, 1], u0[:, 0]], axis=1)[vis])
+        errors.append(np.median(np.concatenate(far)))
+    assert errors[0] < 0.85 * errors[1], errors
 
 
 # ---- depth ------------------------------------------------------------------------------

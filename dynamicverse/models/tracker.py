@@ -12,7 +12,21 @@ import numpy as np
 from dynamicverse.models.base import check_frames
 from dynamicverse.reconstruction.state import Tracks
 
-__all__ = ["LucasKanadeTracker"]
+__all__ = ["LucasKanadeTracker", "auto_window"]
+
+#: The automatic LK window: about this fraction of the image's shorter side ...
+WINDOW_FRACTION = 2 / 15
+#: ... and within these bounds (pixels, odd).
+WINDOW_BOUNDS = (7, 21)
+
+
+def auto_window(height: int, width: int) -> int:
+    """The odd LK window, in pixels, for ``height`` x ``width`` frames: the shorter side times
+    :data:`WINDOW_FRACTION`, rounded to the nearest integer, made odd (upward), clamped to
+    :data:`WINDOW_BOUNDS`. 96 x 160 -> 13, 128 x 224 -> 17, 147 px and more -> 21 (the fixed
+    default before; why: ``docs/reconstruction.md``, "Structured depth priors")."""
+    lo, hi = WINDOW_BOUNDS
+    return min(hi, max(lo, int(round(min(height, width) * WINDOW_FRACTION)) | 1))
 
 
 class LucasKanadeTracker:
@@ -39,7 +53,9 @@ class LucasKanadeTracker:
     Args:
         grid_step: seed spacing in pixels.
         seed_every: frames between seed frames.
-        window: LK window size in pixels (odd), also the texture test's patch size.
+        window: LK window size in pixels (odd), also the texture test's patch size; None
+            (default): :func:`auto_window` of the frames' size (21 from 147 px on the shorter
+            side, 13 at 96 x 160; a 21-px window on 96-px frames biases the tracks).
         levels: number of pyramid levels (``maxLevel = levels - 1``).
         fb_threshold_px: forward-backward round-trip tolerance in pixels.
         max_tracks: keep at most this many tracks in total (the most textured seeds of each
@@ -70,7 +86,7 @@ class LucasKanadeTracker:
         self,
         grid_step: int = 10,
         seed_every: int = 10,
-        window: int = 21,
+        window: int | None = None,
         levels: int = 3,
         fb_threshold_px: float = 1.0,
         max_tracks: int | None = None,
@@ -82,10 +98,12 @@ class LucasKanadeTracker:
         ncc_threshold: float | None = 0.6,
         ncc_radius: int = 5,
     ):
-        for name, value in (("grid_step", grid_step), ("seed_every", seed_every), ("window", window), ("levels", levels)):
+        sizes = [("grid_step", grid_step), ("seed_every", seed_every), ("levels", levels)]
+        for name, value in sizes + ([] if window is None else [("window", window)]):
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if window < 3:
+                raise ValueError(f"{name} must be a positive int or None, got {value!r}" if name == "window"
+                                 else f"{name} must be a positive int, got {value!r}")
+        if window is not None and window < 3:
             raise ValueError(f"window must be >= 3, got {window}")
         if not fb_threshold_px > 0:
             raise ValueError(f"fb_threshold_px must be > 0, got {fb_threshold_px!r}")
@@ -93,7 +111,7 @@ class LucasKanadeTracker:
             raise ValueError(f"max_tracks must be a positive int or None, got {max_tracks!r}")
         self.grid_step = int(grid_step)
         self.seed_every = int(seed_every)
-        self.window = int(window)
+        self.window = None if window is None else int(window)
         self.levels = int(levels)
         self.fb_threshold_px = float(fb_threshold_px)
         self.max_tracks = None if max_tracks is None else int(max_tracks)
@@ -110,6 +128,11 @@ class LucasKanadeTracker:
             f"levels={self.levels}, fb_threshold_px={self.fb_threshold_px}, max_tracks={self.max_tracks})"
         )
 
+    def window_for(self, height: int, width: int) -> int:
+        """The LK window (pixels) used on ``height`` x ``width`` frames: ``window``, or
+        :func:`auto_window` when it is None."""
+        return auto_window(height, width) if self.window is None else self.window
+
     # ---- seeding -------------------------------------------------------------------------
 
     def seeds(self, grey: np.ndarray, limit: int | None = None) -> np.ndarray:
@@ -117,14 +140,15 @@ class LucasKanadeTracker:
         import cv2
 
         H, W = grey.shape
-        eig = cv2.cornerMinEigenVal(grey, self.window, ksize=3)
+        window = self.window_for(H, W)
+        eig = cv2.cornerMinEigenVal(grey, window, ksize=3)
         if self.good_features:
             pts = cv2.goodFeaturesToTrack(
                 grey,
                 maxCorners=limit or 0,
                 qualityLevel=0.01,
                 minDistance=max(1.0, self.grid_step / 2),
-                blockSize=min(self.window, 7),
+                blockSize=min(window, 7),
             )
             if pts is None:
                 return np.zeros((0, 2), np.float32)
@@ -182,15 +206,16 @@ class LucasKanadeTracker:
 
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.max_iterations, 0.01)
         level = self.levels - 1 if max_level is None else max_level
+        win = (self.window_for(*img_a.shape[:2]),) * 2
         if init is None:
             out, status, _ = cv2.calcOpticalFlowPyrLK(
                 img_a, img_b, pts.reshape(-1, 1, 2), None,
-                winSize=(self.window, self.window), maxLevel=level, criteria=criteria,
+                winSize=win, maxLevel=level, criteria=criteria,
             )
         else:
             out, status, _ = cv2.calcOpticalFlowPyrLK(
                 img_a, img_b, pts.reshape(-1, 1, 2), np.ascontiguousarray(init.reshape(-1, 1, 2)),
-                winSize=(self.window, self.window), maxLevel=level, criteria=criteria,
+                winSize=win, maxLevel=level, criteria=criteria,
                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
             )
         return out.reshape(-1, 2), status.reshape(-1).astype(bool)
