@@ -99,11 +99,13 @@ def test_documented_benchmark_commands_run_as_written(size, kitti, worst, strong
     assert len(synthetic) == 12 and len(kitti_rows) == (3 if kitti else 0)
     assert all(r[7].startswith("refused: ") and float(r[6]) > 0 for r in kitti_rows)  # 3 frames far apart: no shared track
     for r in synthetic:
-        ate, strength, prior, result = float(r[4].rstrip(" %")), float(r[2]), float(r[6]), float(r[7])
-        assert ate < 2.0, r  # % of the path; measured 0.15-0.60
-        assert 0 < result < worst * prior, r  # measured at most 0.79 (96 x 160) and 0.61 (128 x 224)
+        ate, focal, strength = float(r[4].rstrip(" %")), float(r[5].rstrip(" %")), float(r[2])
+        prior, result = float(r[6]), float(r[7])
+        assert ate < 2.0, r  # % of the path; measured 0.13-0.37
+        assert focal <= 5.0, r  # % from a +15 % guess; measured at most 4.4 (96 x 160) and 3.2 (128 x 224)
+        assert 0 < result < worst * prior, r  # measured at most 0.80 (96 x 160) and 0.61 (128 x 224)
         if strength >= 0.15:
-            assert result < strong * prior, r  # measured at most 0.67 and 0.47
+            assert result < strong * prior, r  # measured at most 0.69 and 0.48
 
 
 def _field_samples(fields, H, W, n, noise, seed):
