@@ -28,6 +28,20 @@ STATE_DIR = ".dynamicverse"
 _META = "__meta__"
 
 
+#: zlib level of the cache's ``.npz`` members: 1, about 1.5x faster to write than
+#: ``np.savez_compressed``'s 6 at the same size on depth and masks (their float noise does not
+#: compress further), which ``np.load`` reads as any ``.npz``.
+COMPRESS_LEVEL = 1
+
+
+def _write_npz(path: str, arrays: dict[str, np.ndarray]) -> None:
+    """``arrays`` as an ``.npz`` file at ``path`` (members deflated at :data:`COMPRESS_LEVEL`)."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=COMPRESS_LEVEL) as archive:
+        for name, array in arrays.items():
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
+
+
 def _digest(value) -> str:
     return hashlib.sha256(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -103,8 +117,7 @@ class SceneCache:
         path = self.path(stage, key)
         tmp = tmp_name(path)
         try:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, **arrays, **{_META: np.frombuffer(meta, dtype=np.uint8)})
+            _write_npz(tmp, {**arrays, _META: np.frombuffer(meta, dtype=np.uint8)})
             publish(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
