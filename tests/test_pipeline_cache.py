@@ -62,3 +62,23 @@ def test_keys_chain_through_the_inputs():
     changed = stage_keys(default_graph(PipelineConfig.from_dict({"reconstruct": {"seed": 1}})), "source-a")
     assert changed["curate"] == a["curate"] and changed["reconstruct"] != a["reconstruct"] and changed["write"] != a["write"]
     assert stage_keys(default_graph(), "source-a") == a
+
+
+def test_an_entry_round_trips_its_arrays_and_values_deflated(tmp_path):
+    """Arrays of every kind (0-d, scalars, bool, uint16, float32 with NaN) and JSON values come
+    back equal; members are deflated (an ``.npz`` that ``np.load`` reads as any other)."""
+    import zipfile
+
+    cache = SceneCache(tmp_path, "scene")
+    depth = np.linspace(0, 1, 2 * 48 * 64, dtype=np.float32).reshape(2, 48, 64)
+    depth[0, 0, 0] = np.nan
+    arrays = {"depth": depth, "mask": np.eye(64, dtype=bool)[None], "ids": np.arange(7, dtype=np.uint16), "fps": np.float64(30.0),
+              "zero_d": np.array(3, np.int64)}
+    cache.save("stage", "k1", {**arrays, "report": {"a": [1, 2], "b": "x"}}, ["a warning"])
+    artefacts, warnings = cache.load("stage", "k1")
+    assert warnings == ["a warning"] and artefacts["report"] == {"a": [1, 2], "b": "x"}
+    for name, value in arrays.items():
+        assert artefacts[name].dtype == np.asarray(value).dtype and np.array_equal(artefacts[name], value, equal_nan=True), name
+    with zipfile.ZipFile(cache.path("stage", "k1")) as archive:
+        assert {i.compress_type for i in archive.infolist()} == {zipfile.ZIP_DEFLATED}
+        assert archive.getinfo("depth.npy").compress_size < archive.getinfo("depth.npy").file_size
