@@ -42,7 +42,7 @@ def object_masks(frames: np.ndarray) -> tuple[np.ndarray, int]:
 
     cfg = ObjectsConfig()
     flow = FlowCache(get_flow_model(cfg.flow_model, **cfg.flow_model_options), frames)
-    instance, _ = motion_objects(flow, frames.shape[:3], cfg.motion, min_track_frames=cfg.min_track_frames)
+    instance, _ = motion_objects(flow, frames.shape[:3], cfg.motion, min_track_frames=cfg.min_track_frames, frames=frames)
     return instance > 0, int(instance.max())
 
 
