@@ -394,3 +394,54 @@ def test_a_full_disk_when_the_last_shard_is_finished_leaves_no_temporary(tmp_pat
         write_dataset([toy_scene("b", num_frames=3)], root, mode="append")
     assert not [e for e in os.listdir(root) if e.endswith(".tmp")]
     assert _scene_ids(root) == ["a"] and validate_dataset(str(root)).ok
+
+
+def test_compacting_the_scenes_catalog_of_a_dataset_grown_by_appends(tmp_path):
+    """13 commits, 13 scenes parts: compaction commits one part with the same scenes in the same
+    order (so every frame still reads), the older version still opens with its 13, vacuum then
+    removes them, a later append adds one part, and a held lock refuses the compaction."""
+    import numpy as np
+
+    from dynamicverse.io.writer import compact_scenes
+
+    root = tmp_path / "ds"
+    write_dataset([toy_scene("s00", num_frames=2, seed=0)], root)
+    for n in range(1, 13):
+        write_dataset([toy_scene(f"s{n:02d}", num_frames=2, seed=n)], root, mode="append")
+    before = open_dataset(root)
+    assert len(before.manifest["catalog"]["scenes"]) == 13
+    rgb = {s: before.read_frames(s, [0, 1], ["rgb"])["rgb"] for s in before.scene_ids}
+    committed = compact_scenes(root)
+    after = open_dataset(root)
+    assert committed["operation"] == "compact" and after.manifest["version"] == before.manifest["version"] + 1
+    assert len(after.manifest["catalog"]["scenes"]) == 1 and after.scene_ids == before.scene_ids
+    assert after.manifest["catalog"]["frames"] == before.manifest["catalog"]["frames"]
+    assert after.scenes.equals(before.scenes)
+    for scene_id in after.scene_ids:
+        assert np.array_equal(after.read_frames(scene_id, [0, 1], ["rgb"])["rgb"], rgb[scene_id])
+    assert len(open_dataset(root, version=before.manifest["version"]).manifest["catalog"]["scenes"]) == 13
+    assert validate_dataset(root).ok
+    parts = lambda: sorted(n for n in os.listdir(root / "_catalog") if n.startswith("scenes-"))  # noqa: E731
+    assert len(parts()) == 2 * 14  # a light and an objects file per part, the old ones still referenced
+    snapshots.vacuum(os.fspath(root), keep=1)
+    assert len(parts()) == 2
+    write_dataset([toy_scene("s13", num_frames=2, seed=13)], root, mode="append")
+    assert len(open_dataset(root).manifest["catalog"]["scenes"]) == 2
+    with snapshots.DatasetLock(os.fspath(root), "a test holding the lock"):
+        ctx = mp.get_context("fork")
+        proc = ctx.Process(target=_compact_expecting_the_lock, args=(os.fspath(root),))
+        proc.start()
+        proc.join(60)
+        assert proc.exitcode == 0
+    with pytest.raises(CatalogError, match="local dataset directory"):
+        compact_scenes("s3://bucket/ds")
+
+
+def _compact_expecting_the_lock(root: str) -> None:
+    from dynamicverse.io.writer import compact_scenes
+
+    try:
+        compact_scenes(root)
+    except DatasetLockedError as err:
+        os._exit(0 if "a test holding the lock" in str(err) else 2)
+    os._exit(1)

@@ -556,3 +556,32 @@ def write_dataset(
                     raise
                 writer.report.failures.append(failure_row(scene.info.id, "write", err, traceback.format_exc()))
     return writer.report
+
+
+def compact_scenes(path: str | os.PathLike, *, lock_timeout: float = 0.0) -> dict:
+    """Rewrite a local dataset's scenes catalog as one scenes part, committed as its next version.
+
+    Every commit adds a scenes part (an append: one), and opening a dataset or appending to it
+    reads every part (~1 ms each: a dataset grown by 10^4 appends opens in ~10 s). This rewrites
+    them as one, in the same scene order, so the frames parts, the shards and the rows they
+    number are unchanged; older versions keep their parts until :func:`~dynamicverse.io.snapshot.vacuum`
+    removes them (as the table formats' compaction does). Returns the committed snapshot.
+
+    Raises:
+        CatalogError: ``path`` is a URL (a catalog is rewritten locally, then uploaded).
+        DatasetLockedError: another writer holds the dataset's lock past ``lock_timeout`` seconds.
+    """
+    from dynamicverse.errors import CatalogError
+    from dynamicverse.io.reader import open_dataset
+
+    root = os.fspath(path)
+    if fs.is_url(root):
+        raise CatalogError("the scenes catalog can only be compacted in a local dataset directory", file=root)
+    with snapshots.DatasetLock(root, "compact", timeout=lock_timeout):
+        table = open_dataset(root, review=False).scenes  # every scene, every column, catalog order
+
+        def one_part(snapshot: dict, version: int) -> dict:
+            snapshot["catalog"]["scenes"] = [write_scenes_part(table, root, version)]
+            return snapshot
+
+        return snapshots.commit_change(root, "compact", one_part)
