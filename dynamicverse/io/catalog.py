@@ -44,6 +44,18 @@ ABSENT = -(1 << 62)
 HEAVY_SCENE_COLUMNS = ("objects", "provenance")
 
 
+def _recently_used(cache: OrderedDict, key, load, limit: int):
+    """``cache[key]``, loaded with ``load(key)`` when missing; the least recently used entry is
+    dropped past ``limit`` entries (what it holds is closed when nothing else refers to it)."""
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    value = cache[key] = load(key)
+    if len(cache) > limit:
+        cache.popitem(last=False)
+    return value
+
+
 def _verified_source(root: str, part: dict, verified: set | None = None, mapped: bool = True):
     """A pyarrow input of a catalog part, its sha256 checked unless its name is in ``verified``
     (parts checked before; checked ones are added). A local part is memory-mapped, or with
@@ -61,13 +73,13 @@ def _verified_source(root: str, part: dict, verified: set | None = None, mapped:
             digest, source = hashlib.sha256(data).hexdigest(), pa.BufferReader(data)
         elif verified is not None and part["name"] in verified:
             fs.open_regular(path, root, CatalogError).close()
-            return path, pa.memory_map(path) if mapped else pa.OSFile(path, memory_pool=catalog_pool())
+            return path, _local_source(path, mapped)
         else:
             from dynamicverse.io.tarshard import sha256_of
 
             with fs.open_regular(path, root, CatalogError) as f:
                 digest = sha256_of(f)
-            source = pa.memory_map(path) if mapped else pa.OSFile(path, memory_pool=catalog_pool())
+            source = _local_source(path, mapped)
     except FileNotFoundError:
         raise CatalogError("catalog part is missing", file=path) from None
     if digest != expected:
@@ -75,6 +87,13 @@ def _verified_source(root: str, part: dict, verified: set | None = None, mapped:
     if verified is not None:
         verified.add(part["name"])
     return path, source
+
+
+def _local_source(path: str, mapped: bool):
+    """A local part memory-mapped, or (``mapped=False``) read through a file handle into :func:`catalog_pool`."""
+    import pyarrow as pa
+
+    return pa.memory_map(path) if mapped else pa.OSFile(path, memory_pool=catalog_pool())
 
 
 @functools.cache
@@ -142,15 +161,7 @@ class FrameParts:
         return self._columns(part)["table"]
 
     def _columns(self, part: int) -> dict:
-        cached = self._open.get(part)
-        if cached is not None:
-            self._open.move_to_end(part)
-            return cached
-        cached = self._load(part)
-        self._open[part] = cached
-        if len(self._open) > OPEN_PARTS:
-            self._open.popitem(last=False)
-        return cached
+        return _recently_used(self._open, part, self._load, OPEN_PARTS)
 
     def _load(self, part: int) -> dict:
         import pyarrow as pa
@@ -498,23 +509,18 @@ class SceneParts:
         """``(path, IPC reader, first row of each batch)`` of a part's heavy file, kept open for
         the next rows (at most :data:`OPEN_SCENE_FILES`; ``reader`` is the whole table for a
         release-0.1 Parquet part)."""
+        return _recently_used(self._files, part, self._open_heavy, OPEN_SCENE_FILES)
+
+    def _open_heavy(self, part: int) -> tuple:
         import pyarrow as pa
 
-        if part in self._files:
-            self._files.move_to_end(part)
-        else:
-            entry = self.parts[part]
-            path, reader = self._read(entry.get("heavy", entry), "heavy")
-            if isinstance(reader, pa.Table):  # a release-0.1 part, its whole table
-                starts = np.array([0, reader.num_rows], dtype=np.int64)
-            else:
-                # write_scenes_part writes full batches of SCENES_BATCH rows, then the rest
-                rows = [min(layout.SCENES_BATCH, int(entry["rows"]) - i * layout.SCENES_BATCH) for i in range(reader.num_record_batches)]
-                starts = np.cumsum([0, *rows], dtype=np.int64)
-            self._files[part] = (path, reader, starts)
-            if len(self._files) > OPEN_SCENE_FILES:
-                self._files.popitem(last=False)
-        return self._files[part]
+        entry = self.parts[part]
+        path, reader = self._read(entry.get("heavy", entry), "heavy")
+        if isinstance(reader, pa.Table):  # a release-0.1 part, its whole table
+            return path, reader, np.array([0, reader.num_rows], dtype=np.int64)
+        # write_scenes_part writes full batches of SCENES_BATCH rows, then the rest
+        rows = [min(layout.SCENES_BATCH, int(entry["rows"]) - i * layout.SCENES_BATCH) for i in range(reader.num_record_batches)]
+        return path, reader, np.cumsum([0, *rows], dtype=np.int64)
 
     def full_row(self, position: int) -> dict:
         """Every column of the scene at ``position`` (catalog order)."""
