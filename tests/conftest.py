@@ -59,6 +59,16 @@ def toy_scene(scene_id: str, num_frames: int = 4, height: int = 12, width: int =
     return Scene(info, frames())
 
 
+def grown_by_appends(root, commits: int):
+    """A dataset at ``root`` written by ``commits`` commits of one 2-frame toy scene each
+    (``s00``, then appends): one scenes part per commit."""
+    from dynamicverse import write_dataset
+
+    write_dataset([toy_scene("s00", num_frames=2, seed=0)], root)
+    for n in range(1, commits):
+        write_dataset([toy_scene(f"s{n:02d}", num_frames=2, seed=n)], root, mode="append")
+
+
 def edit_snapshot(root, change) -> None:
     """Rewrite a dataset's newest committed snapshot (and manifest.json, its copy) with
     ``change(snapshot)``, as someone editing the dataset by hand would."""

@@ -10,7 +10,7 @@ import pickle
 import numpy as np
 import pytest
 
-from conftest import toy_scene
+from conftest import grown_by_appends, toy_scene
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.io import shared
 from dynamicverse.loaders import ClipDataset
@@ -122,9 +122,7 @@ def test_a_reader_of_a_dataset_grown_by_appends_keeps_few_files_open(tmp_path, m
 
     monkeypatch.setattr(catalog, "OPEN_SCENE_FILES", 3)
     root = tmp_path / "ds"
-    write_dataset([toy_scene("s00", num_frames=2, seed=0)], root)
-    for n in range(1, 13):
-        write_dataset([toy_scene(f"s{n:02d}", num_frames=2, seed=n)], root, mode="append")
+    grown_by_appends(root, 13)
     ds = open_dataset(root)
     assert len(ds.manifest["catalog"]["scenes"]) == 13
     catalog_dir = os.path.join(os.path.realpath(root), "_catalog")

@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import edit_snapshot, toy_scene
+from conftest import edit_snapshot, grown_by_appends, toy_scene
 from dynamicverse import open_dataset, write_dataset
 from dynamicverse.errors import CatalogError, DatasetLockedError
 from dynamicverse.io import snapshot as snapshots
@@ -405,9 +405,7 @@ def test_compacting_the_scenes_catalog_of_a_dataset_grown_by_appends(tmp_path):
     from dynamicverse.io.writer import compact_scenes
 
     root = tmp_path / "ds"
-    write_dataset([toy_scene("s00", num_frames=2, seed=0)], root)
-    for n in range(1, 13):
-        write_dataset([toy_scene(f"s{n:02d}", num_frames=2, seed=n)], root, mode="append")
+    grown_by_appends(root, 13)
     before = open_dataset(root)
     assert len(before.manifest["catalog"]["scenes"]) == 13
     rgb = {s: before.read_frames(s, [0, 1], ["rgb"])["rgb"] for s in before.scene_ids}
